@@ -1,0 +1,271 @@
+"""Parameter sets: the robot (SPEC section 9) and its controller, read from TOML.
+
+Both are frozen dataclasses validated when built, so an object that exists is a valid one.
+Every per-joint quantity is a pair ``(joint 1, joint 2)`` of floats. The nominal set lives in
+one data file shipped with the package (``flexarm/data/nominal.toml``); a user's file of the
+same schema overrides any subset of it::
+
+    [robot]
+    k_low = [3.3e5, 1.6e5]
+
+    [controller]
+    Kp = [12.0, 6.0]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable, Self
+
+import numpy as np
+
+from .errors import InputFileError, ParameterError
+
+__all__ = ["RobotParameters", "ControllerParameters", "load_parameters"]
+
+Pair = tuple[float, float]
+
+_NOMINAL_FILE = "nominal.toml"
+
+
+# -- rules ------------------------------------------------------------------------------------
+# A rule is (predicate on one float, text that completes "must be ...").
+Rule = tuple[Callable[[float], bool], str]
+POSITIVE: Rule = (lambda v: v > 0.0, "> 0")
+NON_NEGATIVE: Rule = (lambda v: v >= 0.0, ">= 0")
+GEAR: Rule = (lambda v: v > 1.0, "> 1 (a reduction gear)")
+UNIT_INTERVAL: Rule = (lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+#: Sample periods outside this range are refused: below 10 us a run of seconds would hold
+#: hundreds of thousands of samples for no accuracy gain, above 10 ms the controller cannot
+#: stabilise the ~19 Hz flexible mode of the nominal robot (Nyquist at 50 Hz).
+TS_RANGE = (1e-5, 1e-2)
+SAMPLE_PERIOD: Rule = (
+    lambda v: TS_RANGE[0] <= v <= TS_RANGE[1],
+    f"in [{TS_RANGE[0]:g}, {TS_RANGE[1]:g}] s",
+)
+
+
+def _param(unit: str, doc: str, rule: Rule) -> Any:
+    return field(metadata={"unit": unit, "doc": doc, "rule": rule})
+
+
+class _ParameterSet:
+    """Shared behaviour of the parameter dataclasses: validation, TOML, replace."""
+
+    #: Name of this set's table in a TOML file.
+    _table: str = ""
+
+    def __post_init__(self) -> None:
+        where = type(self).__name__
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            per_joint = f.type in ("Pair", Pair)
+            object.__setattr__(self, f.name, _coerce(where, f.name, value, per_joint))
+            predicate, text = f.metadata["rule"]
+            values = getattr(self, f.name) if per_joint else (getattr(self, f.name),)
+            for i, v in enumerate(values):
+                label = f"{where}.{f.name}" + (f"[joint {i + 1}]" if per_joint else "")
+                if not math.isfinite(v):
+                    raise ParameterError(f"{label} = {v!r}: must be finite")
+                if not predicate(v):
+                    raise ParameterError(f"{label} = {v!r}: must be {text}")
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        """Rules that tie several fields together (overridden where there are any)."""
+
+    @classmethod
+    def nominal(cls) -> Self:
+        """The nominal set of SPEC section 9, read from the TOML file shipped in the package."""
+        return _nominal(cls)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Self:
+        """Read this set's table from a user's TOML file; fields left out keep nominal values.
+
+        Raises
+        ------
+        InputFileError
+            The file is missing, unreadable, not valid TOML, or has unknown keys or tables.
+        ParameterError
+            A value violates its rule.
+        """
+        return load_parameters(path)[cls]
+
+    @classmethod
+    def _from_table(cls, table: dict[str, Any], base: Self | None, where: str) -> Self:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(table) - names)
+        if unknown:
+            raise InputFileError(
+                f"{where}: unknown key(s) {', '.join(unknown)} in [{cls._table}]; "
+                f"accepted: {', '.join(sorted(names))}"
+            )
+        try:
+            if base is None:
+                return cls(**table)
+            return dataclasses.replace(base, **table)
+        except TypeError as exc:  # a missing field in a file without base
+            raise InputFileError(f"{where}: {exc}") from None
+        except ParameterError as exc:
+            raise ParameterError(f"{where}: {exc}") from None
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with some fields changed (validated like a new set)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ParameterError(
+                f"{type(self).__name__} has no field(s) {', '.join(unknown)}; "
+                f"fields: {', '.join(sorted(names))}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The set as a plain dict of floats and lists (TOML- and JSON-ready)."""
+        return {
+            f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+            for f in dataclasses.fields(self)
+        }
+
+    def to_toml(self) -> str:
+        """The set as a TOML table, readable by :meth:`from_toml`."""
+        lines = [f"[{self._table}]"]
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            text = f"[{v[0]!r}, {v[1]!r}]" if isinstance(v, tuple) else repr(v)
+            lines.append(f"{f.name} = {text}    # {f.metadata['doc']} [{f.metadata['unit']}]")
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, str, str]]:
+        """(name, unit, description) of every field, for documentation and ``flexarm info``."""
+        return [(f.name, f.metadata["unit"], f.metadata["doc"]) for f in dataclasses.fields(cls)]
+
+
+def _coerce(where: str, name: str, value: Any, per_joint: bool) -> float | Pair:
+    def number(v: Any, label: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ParameterError(f"{label} = {v!r}: must be a number")
+        return float(v)
+
+    if not per_joint:
+        return number(value, f"{where}.{name}")
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ParameterError(
+            f"{where}.{name} = {value!r}: must be a pair [joint 1, joint 2] of numbers"
+        )
+    return (number(value[0], f"{where}.{name}[joint 1]"), number(value[1], f"{where}.{name}[joint 2]"))
+
+
+@dataclass(frozen=True)
+class RobotParameters(_ParameterSet):
+    """Physical parameters of the robot (SPEC section 9); pairs are (joint 1, joint 2).
+
+    Build the nominal set with :meth:`nominal`, a user's with :meth:`from_toml`, a variant with
+    :meth:`replace`. Construction validates every field and raises :class:`ParameterError`
+    naming the field, the value and the rule.
+    """
+
+    _table = "robot"
+
+    g: float = _param("m/s^2", "gravitational acceleration", NON_NEGATIVE)
+    m: Pair = _param("kg", "link mass", POSITIVE)
+    l: Pair = _param("m", "link length", POSITIVE)  # noqa: E741 (the report's symbol)
+    xi: Pair = _param("m", "centre of mass from the joint, along the link", POSITIVE)
+    j: Pair = _param("kg m^2", "link inertia about its centre of mass", POSITIVE)
+    jm: Pair = _param("kg m^2", "motor inertia", POSITIVE)
+    eta: Pair = _param("-", "gear ratio qm/qa", GEAR)
+    k_low: Pair = _param("N m/rad", "spring stiffness at zero deflection", POSITIVE)
+    k_high: Pair = _param("N m/rad", "spring stiffness beyond psi", POSITIVE)
+    psi: Pair = _param("rad", "deflection where the spring turns linear", POSITIVE)
+    d: Pair = _param("N m s/rad", "gear damping on the deflection rate", NON_NEGATIVE)
+    f_d: Pair = _param("N m s/rad", "viscous motor friction, motor side", NON_NEGATIVE)
+    f_c: Pair = _param("N m", "Coulomb motor friction, motor side", NON_NEGATIVE)
+    mu_k: Pair = _param("-", "kinetic/static friction ratio", UNIT_INTERVAL)
+    beta: Pair = _param("s/rad", "Stribeck decay rate", NON_NEGATIVE)
+    alpha: Pair = _param("s/rad", "Coulomb smoothing rate", NON_NEGATIVE)
+
+    def _check_relations(self) -> None:
+        for i in range(2):
+            if self.k_low[i] > self.k_high[i]:
+                raise ParameterError(
+                    f"RobotParameters.k_low[joint {i + 1}] = {self.k_low[i]!r}: must be <= "
+                    f"k_high[joint {i + 1}] = {self.k_high[i]!r} (0 < k_low <= k_high)"
+                )
+
+
+@dataclass(frozen=True)
+class ControllerParameters(_ParameterSet):
+    """The diagonal PID controller (SPEC section 8): sample period and gains, motor side."""
+
+    _table = "controller"
+
+    ts: float = _param("s", "controller sample period", SAMPLE_PERIOD)
+    Kp: Pair = _param("N m/rad", "proportional gain, motor side", NON_NEGATIVE)
+    Ki: Pair = _param("N m/(rad s)", "integral gain, motor side", NON_NEGATIVE)
+    Kd: Pair = _param("N m s/rad", "derivative gain, motor side", NON_NEGATIVE)
+
+
+_SETS: tuple[type[_ParameterSet], ...] = (RobotParameters, ControllerParameters)
+
+
+def _read_toml(text: str, where: str) -> dict[str, Any]:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(f"{where}: not valid TOML: {exc}") from None
+    tables = {cls._table for cls in _SETS}
+    unknown = sorted(set(data) - tables)
+    if unknown:
+        raise InputFileError(
+            f"{where}: unknown table(s) or key(s) {', '.join(unknown)}; "
+            f"accepted tables: {', '.join(f'[{t}]' for t in sorted(tables))}"
+        )
+    for name, table in data.items():
+        if not isinstance(table, dict):
+            raise InputFileError(f"{where}: '{name}' must be a table [{name}]")
+    return data
+
+
+@cache
+def _nominal_sets() -> dict[type, _ParameterSet]:
+    text = resources.files("flexarm").joinpath("data").joinpath(_NOMINAL_FILE).read_text("utf-8")
+    data = _read_toml(text, _NOMINAL_FILE)
+    return {cls: cls._from_table(data[cls._table], None, _NOMINAL_FILE) for cls in _SETS}
+
+
+def _nominal(cls: type) -> Any:
+    return _nominal_sets()[cls]
+
+
+def load_parameters(path: str | Path) -> dict[type, Any]:
+    """Read a user's TOML parameter file into ``{RobotParameters: ..., ControllerParameters: ...}``.
+
+    Either table may be absent; fields left out keep their nominal values.
+
+    Raises
+    ------
+    InputFileError
+        Missing or unreadable file, invalid TOML, unknown tables or keys.
+    ParameterError
+        A value that violates its rule (the message names file, field, value and rule).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text("utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: parameter file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: cannot read parameter file: {exc}") from None
+    data = _read_toml(text, str(path))
+    nominal = _nominal_sets()
+    return {
+        cls: cls._from_table(data.get(cls._table, {}), nominal[cls], str(path)) for cls in _SETS
+    }
