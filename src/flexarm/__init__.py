@@ -1,1 +1,47 @@
-"""flexarm"""
+"""flexarm: simulator of a two-degrees-of-freedom flexible-joint industrial manipulator.
+
+The front door::
+
+    import flexarm
+    ds = flexarm.simulate(flexarm.scenario("sim1", "A", seed=0))
+
+returns an ``xarray.Dataset`` with the reference, the true motion and what the robot's sensors
+measure (SPEC section 10). Importing flexarm compiles nothing; the simulation kernel compiles on
+first use and is cached on disk.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("flexarm")
+except PackageNotFoundError:  # pragma: no cover (running from a source tree)
+    __version__ = "0+unknown"
+
+from . import accelerometer, dynamics, effects, errors, kinematics, paths  # noqa: E402
+from .accelerometer import Mounting  # noqa: E402
+from .dynamics import ModelComplexity  # noqa: E402
+from .errors import FlexarmError  # noqa: E402
+from .parameters import ControllerParameters, RobotParameters  # noqa: E402
+from .paths import Path, PathLimits  # noqa: E402
+from .scenarios import Scenario, scenario  # noqa: E402
+from .simulation import simulate  # noqa: E402
+
+__all__ = [
+    "__version__",
+    "simulate",
+    "scenario",
+    "Scenario",
+    "RobotParameters",
+    "ControllerParameters",
+    "ModelComplexity",
+    "Mounting",
+    "Path",
+    "PathLimits",
+    "FlexarmError",
+    "accelerometer",
+    "dynamics",
+    "effects",
+    "errors",
+    "kinematics",
+    "paths",
+]

@@ -30,6 +30,7 @@ __all__ = [
     "gravity",
     "tau_s",
     "spring_stiffness",
+    "spring_curvature",
     "tau_s_inverse",
     "spring_torque",
     "damping_torque",
@@ -227,6 +228,13 @@ def spring_stiffness(dq: ArrayLike, params: RobotParameters, joint: int | None =
     dq = np.asarray(dq, dtype=float)
     k_low, k_high, psi, k3, _ = _select_joint(_spring_constants(params), joint)
     return np.where(np.abs(dq) <= psi, k_low + 3.0 * k3 * dq**2, k_high + 0.0 * dq)
+
+
+def spring_curvature(dq: ArrayLike, params: RobotParameters, joint: int | None = None) -> np.ndarray:
+    """``d^2 tau_s / d dq^2`` [N m/rad^2]: ``6 k3 dq`` up to ``psi``, 0 beyond."""
+    dq = np.asarray(dq, dtype=float)
+    _, _, psi, k3, _ = _select_joint(_spring_constants(params), joint)
+    return np.where(np.abs(dq) <= psi, 6.0 * k3 * dq, 0.0)
 
 
 def tau_s_inverse(tau: ArrayLike, params: RobotParameters, joint: int | None = None) -> np.ndarray:

@@ -1,0 +1,254 @@
+"""Actuation and measurement effects (SPEC section 5), each an immutable, validated option.
+
+A scenario holds each effect or ``None`` (off). The methods here are the readable NumPy
+definitions of the effects; the compiled kernel (:mod:`flexarm._kernel`) evaluates the same
+formulas per sample and is tested against them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .errors import ParameterError
+from .parameters import RobotParameters
+
+__all__ = [
+    "TorqueRipple",
+    "ResolverRipple",
+    "MeasurementNoise",
+    "MotorChirp",
+    "TcpForce",
+    "ModelError",
+]
+
+
+def _validate(obj: object, nonneg: tuple[str, ...] = ()) -> None:
+    """Coerce every field to float (or tuple of floats) and check finiteness and signs."""
+    where = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        try:
+            coerced = tuple(float(x) for x in v) if isinstance(v, (tuple, list)) else float(v)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}.{f.name} = {v!r}: must be a number") from None
+        if isinstance(f.default, tuple) and (
+            not isinstance(coerced, tuple) or len(coerced) != len(f.default)
+        ):
+            raise ParameterError(
+                f"{where}.{f.name} = {v!r}: must be {len(f.default)} numbers"
+            )
+        object.__setattr__(obj, f.name, coerced)
+        for x in coerced if isinstance(coerced, tuple) else (coerced,):
+            if not math.isfinite(x):
+                raise ParameterError(f"{where}.{f.name} = {v!r}: must be finite")
+            if f.name in nonneg and x < 0:
+                raise ParameterError(f"{where}.{f.name} = {v!r}: must be >= 0")
+
+
+@dataclass(frozen=True)
+class TorqueRipple:
+    """Motor torque ripple, ``tau_r = A_c sin(C qm + phi_c) tau_m + sum_j A_t_j sin(T_j qm + phi_t_j)``.
+
+    Acts continuously (with the current motor angle inside the integration between samples).
+
+    Attributes
+    ----------
+    A_c : float
+        Relative amplitude of the load-dependent ripple [-].
+    C : float
+        Its number of periods per motor revolution [-].
+    phi_c : float
+        Its phase [rad].
+    A_t : (float, float, float)
+        Amplitudes of the load-independent harmonics [N m].
+    T : (float, float, float)
+        Their periods per motor revolution [-].
+    phi_t : (float, float, float)
+        Their phases [rad].
+    """
+
+    A_c: float = 0.01
+    C: float = 3.0
+    phi_c: float = 0.0
+    A_t: tuple[float, float, float] = (0.02, 0.01, 0.005)
+    T: tuple[float, float, float] = (6.0, 12.0, 18.0)
+    phi_t: tuple[float, float, float] = (0.0, 0.5, 1.0)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    def torque(self, qm: ArrayLike, tau_m: ArrayLike) -> np.ndarray:
+        """Ripple torque [N m] at motor angles ``qm`` [rad] and commanded ``tau_m`` [N m]."""
+        qm, tau_m = np.asarray(qm, dtype=float), np.asarray(tau_m, dtype=float)
+        out = self.A_c * np.sin(self.C * qm + self.phi_c) * tau_m
+        for a, t, p in zip(self.A_t, self.T, self.phi_t):
+            out = out + a * np.sin(t * qm + p)
+        return out
+
+
+@dataclass(frozen=True)
+class ResolverRipple:
+    """Resolver ripple on the measured motor angle, ``A_r1 sin(qm) + A_r2 sin(2 qm + phi_r2)``.
+
+    Attributes
+    ----------
+    A_r1, A_r2 : float
+        Amplitudes [rad], motor side.
+    phi_r2 : float
+        Phase of the second harmonic [rad].
+    """
+
+    A_r1: float = 2e-4
+    A_r2: float = 1e-4
+    phi_r2: float = 0.3
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    def error(self, qm: ArrayLike) -> np.ndarray:
+        """Angle error [rad] added to the true motor angle ``qm`` [rad]."""
+        qm = np.asarray(qm, dtype=float)
+        return self.A_r1 * np.sin(qm) + self.A_r2 * np.sin(2.0 * qm + self.phi_r2)
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """White zero-mean Gaussian noise on the measurements.
+
+    Attributes
+    ----------
+    sigma_qm : float
+        Standard deviation on each measured motor angle [rad], motor side.
+    sigma_acc : float
+        Standard deviation on each accelerometer axis [m/s^2].
+    """
+
+    sigma_qm: float = 5e-5
+    sigma_acc: float = 0.02
+
+    def __post_init__(self) -> None:
+        _validate(self, nonneg=("sigma_qm", "sigma_acc"))
+
+
+@dataclass(frozen=True)
+class MotorChirp:
+    """Motor torque disturbance, a linear chirp from ``f0`` to ``f1`` over the run.
+
+    ``tau_md(t) = A_md sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T_end)))``, with ``T_end`` the
+    duration of the run.
+
+    Attributes
+    ----------
+    A_md : (float, float)
+        Amplitude per joint [N m], motor side.
+    f0, f1 : float
+        Start and end frequency [Hz].
+    """
+
+    A_md: tuple[float, float] = (0.5, 0.5)
+    f0: float = 1.0
+    f1: float = 50.0
+
+    def __post_init__(self) -> None:
+        _validate(self, nonneg=("f0", "f1"))
+
+    def torque(self, t: ArrayLike, t_end: float) -> np.ndarray:
+        """Disturbance torques [N m], shape ``t.shape + (2,)``, at times ``t`` [s]."""
+        t = np.asarray(t, dtype=float)
+        phase = 2.0 * np.pi * (self.f0 * t + (self.f1 - self.f0) * t * t / (2.0 * t_end))
+        return np.sin(phase)[..., None] * np.asarray(self.A_md)
+
+
+@dataclass(frozen=True)
+class TcpForce:
+    """A force on the tcp, ``A_F (cos angle_F, sin angle_F)`` in {b}, on during ``[t_on, t_off)``.
+
+    Attributes
+    ----------
+    A_F : float
+        Magnitude [N].
+    angle_F : float
+        Direction in the x-z plane of {b} [rad]; ``-pi/2`` points down.
+    t_on, t_off : float
+        When it acts [s].
+    """
+
+    A_F: float = 200.0
+    angle_F: float = -math.pi / 2
+    t_on: float = 1.0
+    t_off: float = 1.5
+
+    def __post_init__(self) -> None:
+        _validate(self, nonneg=("A_F", "t_on", "t_off"))
+        if self.t_off < self.t_on:
+            raise ParameterError(
+                f"TcpForce.t_off = {self.t_off!r}: must be >= t_on = {self.t_on!r}"
+            )
+
+    def force(self, t: ArrayLike) -> np.ndarray:
+        """Force [N] in {b}, shape ``t.shape + (2,)``, at times ``t`` [s]."""
+        t = np.asarray(t, dtype=float)
+        on = (t >= self.t_on) & (t < self.t_off)
+        direction = np.array([math.cos(self.angle_F), math.sin(self.angle_F)])
+        return np.where(on[..., None], self.A_F * direction, 0.0)
+
+
+#: Parameters that model errors apply to (SPEC section 5); ``m`` scales both link masses.
+MODEL_ERROR_FIELDS = ("d", "k_low", "k_high", "psi", "f_d", "f_c", "mu_k", "beta", "alpha", "m")
+
+
+@dataclass(frozen=True)
+class ModelError:
+    """Relative errors of the feed-forward's model; the robot keeps the nominal values.
+
+    Each field is a relative error applied to both joints: ``k_low = 0.2`` means the
+    feed-forward's ``k_low`` is 1.2 times the robot's. As a *range* (see
+    :meth:`draw`) the same numbers are the half-widths of a uniform draw.
+
+    Attributes
+    ----------
+    d, k_low, k_high, psi, f_d, f_c, mu_k, beta, alpha, m : float
+        Relative errors [-] (``m`` applies to both link masses).
+    """
+
+    d: float = 0.0
+    k_low: float = 0.0
+    k_high: float = 0.0
+    psi: float = 0.0
+    f_d: float = 0.0
+    f_c: float = 0.0
+    mu_k: float = 0.0
+    beta: float = 0.0
+    alpha: float = 0.0
+    m: float = 0.0
+
+    def __post_init__(self) -> None:
+        _validate(self)
+        for name in MODEL_ERROR_FIELDS:
+            if getattr(self, name) <= -1.0:
+                raise ParameterError(
+                    f"ModelError.{name} = {getattr(self, name)!r}: must be > -1 "
+                    "(a relative error of -100 % or less leaves no parameter)"
+                )
+
+    def apply(self, params: RobotParameters) -> RobotParameters:
+        """The erroneous parameter set, ``p * (1 + error)`` for each field."""
+        changes = {
+            name: tuple(v * (1.0 + getattr(self, name)) for v in getattr(params, name))
+            for name in MODEL_ERROR_FIELDS
+            if getattr(self, name) != 0.0
+        }
+        return params.replace(**changes) if changes else params
+
+    def draw(self, rng: np.random.Generator) -> ModelError:
+        """Errors drawn uniformly in ``[-range, +range]`` per field, with these as ranges."""
+        u = rng.uniform(-1.0, 1.0, size=len(MODEL_ERROR_FIELDS))
+        return ModelError(**{n: abs(getattr(self, n)) * x for n, x in zip(MODEL_ERROR_FIELDS, u)})
+
+    def is_zero(self) -> bool:
+        return all(getattr(self, n) == 0.0 for n in MODEL_ERROR_FIELDS)

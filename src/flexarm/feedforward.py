@@ -1,0 +1,106 @@
+"""Motor reference and feed-forward torque: the inverse of the flexible model (SPEC section 7).
+
+From the arm-angle reference and its four derivatives, with the feed-forward's own parameter
+set (which differs from the robot's under model errors):
+
+1. ``tau_arm = M_a(qa) qa'' + C_a(qa, qa') + G_a(qa)`` and its first two time derivatives
+   (exact, through Taylor jets);
+2. the deflection from ``tau_s(dq) + d dq' = -tau_arm``: for a damped joint a stable
+   first-order ODE started from the static solution (compiled, :func:`flexarm._kernel.deflection_ode`),
+   with ``dq''`` from differentiating it; for an undamped joint ``dq = tau_s^{-1}(-tau_arm)``
+   and its derivatives;
+3. ``qm_ref = eta (qa - dq)``;
+4. ``tau_ffw = jm eta (qa'' - dq'') + tau_arm / eta + f_m(qm_ref') / eta``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernel, dynamics
+from ._jet import Jet
+from .parameters import ControllerParameters, RobotParameters
+from .paths import PathSample
+
+__all__ = ["FeedForward", "feedforward"]
+
+#: Largest step of the deflection ODE in units of its fastest time constant d / k_high: at
+#: h / tau = 0.2 the RK4 error on the transient is ~(0.2)^5/120 ~ 3e-6 relative.
+_ODE_STEP_PER_TIME_CONSTANT = 0.2
+
+
+@dataclass(frozen=True)
+class FeedForward:
+    """Motor reference and feed-forward torque at every sample.
+
+    Attributes
+    ----------
+    qm_ref, qm_ref_dot : ndarray, shape (n, 2)
+        Motor angle reference [rad] and rate [rad/s], motor side.
+    tau_ffw : ndarray, shape (n, 2)
+        Feed-forward motor torque [N m], motor side.
+    dq : ndarray, shape (3, n, 2)
+        The predicted spring deflection and its first two derivatives [rad/s^k].
+    tau_arm : ndarray, shape (n, 2)
+        Arm torque of the rigid arm along the reference [N m], arm side.
+    """
+
+    qm_ref: np.ndarray
+    qm_ref_dot: np.ndarray
+    tau_ffw: np.ndarray
+    dq: np.ndarray
+    tau_arm: np.ndarray
+
+
+def feedforward(sample: PathSample, params: RobotParameters, ts: float) -> FeedForward:
+    """Motor reference and feed-forward torque for a sampled path.
+
+    Parameters
+    ----------
+    sample : PathSample
+        The reference ``qa`` and its derivatives up to order 4 (``sample.qa``, shape (5, n, 2)).
+    params : RobotParameters
+        The feed-forward's model of the robot (model-complexity switches already applied).
+    ts : float
+        Sample period [s].
+    """
+    qa = Jet.from_derivatives(sample.qa)
+    qa_d = qa.diff()
+    tau_jet = dynamics.arm_torque(qa.truncate(2), qa_d.truncate(2), qa_d.diff().truncate(2), params)
+    tau, tau_d, tau_dd = tau_jet.derivatives()
+
+    dq = np.empty((3,) + tau.shape)
+    damped = np.asarray(params.d) > 0.0
+    if damped.any():
+        p = _kernel.pack_robot(params, ControllerParameters.nominal())
+        dq0 = dynamics.tau_s_inverse(-tau[0], params)
+        k_max = max(params.k_high[i] / params.d[i] for i in range(2) if damped[i])
+        n_sub = max(1, math.ceil(ts * k_max / _ODE_STEP_PER_TIME_CONSTANT))
+        d_arr = np.where(damped, params.d, 1.0)
+        p[_kernel.D] = d_arr
+        y, y_d = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, n_sub)
+        slope = dynamics.spring_stiffness(y, params)
+        y_dd = (-tau_d - slope * y_d) / d_arr
+        for i in np.flatnonzero(damped):
+            dq[0][:, i], dq[1][:, i], dq[2][:, i] = y[:, i], y_d[:, i], y_dd[:, i]
+    if not damped.all():
+        y = dynamics.tau_s_inverse(-tau, params)
+        k = dynamics.spring_stiffness(y, params)
+        curvature = dynamics.spring_curvature(y, params)
+        y_d = -tau_d / k
+        y_dd = -(tau_dd + curvature * y_d**2) / k
+        for i in np.flatnonzero(~damped):
+            dq[0][:, i], dq[1][:, i], dq[2][:, i] = y[:, i], y_d[:, i], y_dd[:, i]
+
+    eta = np.asarray(params.eta)
+    qm_ref = eta * (sample.qa[0] - dq[0])
+    qm_ref_dot = eta * (sample.qa[1] - dq[1])
+    tau_ffw = (
+        np.asarray(params.jm) * eta * (sample.qa[2] - dq[2])
+        + tau / eta
+        + dynamics.motor_friction(qm_ref_dot, params) / eta
+    )
+    return FeedForward(qm_ref, qm_ref_dot, tau_ffw, dq, tau)

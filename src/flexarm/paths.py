@@ -1,0 +1,484 @@
+"""Reference paths (SPEC section 6): the arm-angle reference and its four time derivatives.
+
+A :class:`Path` is a sequence of segments in joint space or in tcp (Cartesian) space, each
+smooth to the fourth derivative at its ends; :meth:`Path.sample` evaluates it at the controller
+period and returns a :class:`PathSample`: ``qa_ref`` and its derivatives up to order 4, exact
+(time laws differentiated analytically, the inverse kinematics differentiated through Taylor
+jets, CSV paths through spline derivatives), never finite differences.
+
+Constructors: :func:`joint_path` (interpolation between sets of arm angles),
+:func:`cartesian_path` (linear interpolation between tcp points), :func:`predefined` (paths
+A-D of SPEC section 6), :func:`csv_path` (a tcp path through the points of a CSV file ``t,x,z``),
+and :func:`get_path`, which takes a name or a file.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+from typing import Callable, Literal, Sequence
+
+import numpy as np
+from numpy.polynomial import Polynomial
+from scipy.interpolate import BSpline, make_interp_spline
+
+from . import kinematics
+from ._jet import Jet
+from .errors import InputFileError, PathError, WorkspaceError
+from .parameters import RobotParameters
+
+__all__ = [
+    "Path",
+    "PathLimits",
+    "PathSample",
+    "joint_path",
+    "cartesian_path",
+    "csv_path",
+    "predefined",
+    "get_path",
+    "PREDEFINED",
+    "time_law",
+]
+
+#: Derivatives of qa_ref that the feed-forward needs (SPEC section 7: dq'' needs qa'''').
+ORDER = 4
+
+#: The 9th-order rest-to-rest time law of SPEC section 6; derivatives 1-4 vanish at both ends.
+_LAW = Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
+_LAW_DERIVS = [_LAW.deriv(k) for k in range(ORDER + 1)]
+
+#: Hold still before and after the motion of the predefined paths [s] (SPEC section 6).
+HOLD_BEFORE, HOLD_AFTER = 0.2, 0.5
+
+#: Smallest |det J| / (l1 l2) accepted on a tcp path: closer to a stretched or folded arm the
+#: inverse kinematics and its derivatives blow up.
+_MIN_MANIPULABILITY = 1e-3
+
+
+@dataclass(frozen=True)
+class PathLimits:
+    """Limits a tcp path must respect.
+
+    Attributes
+    ----------
+    max_speed : float
+        Peak tcp speed [m/s].
+    max_acceleration : float
+        Peak tcp acceleration [m/s^2].
+    """
+
+    max_speed: float = 3.0
+    max_acceleration: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed", "max_acceleration"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise PathError(f"PathLimits.{name} = {v!r}: must be a finite number > 0")
+
+
+def time_law(tau: np.ndarray, duration: float) -> np.ndarray:
+    """The 9th-order law ``s(tau)`` and its time derivatives for a segment of ``duration``.
+
+    Parameters
+    ----------
+    tau : ndarray, shape (n,)
+        Normalised time in the segment, clipped to [0, 1].
+    duration : float
+        Segment duration [s].
+
+    Returns
+    -------
+    ndarray, shape (ORDER + 1, n)
+        ``d^k s / dt^k`` for ``k = 0..4``.
+    """
+    tau = np.clip(tau, 0.0, 1.0)
+    return np.stack([_LAW_DERIVS[k](tau) / duration**k for k in range(ORDER + 1)])
+
+
+# -- segments ---------------------------------------------------------------------------------
+# A segment maps sample times (inside it) to a Jet of shape (n, 2) in its path's space.
+
+
+@dataclass(frozen=True)
+class _Hold:
+    point: tuple[float, float]
+    duration: float
+
+    def jet(self, t: np.ndarray) -> Jet:
+        d = np.zeros((ORDER + 1, t.size, 2))
+        d[0] = self.point
+        return Jet.from_derivatives(d)
+
+
+@dataclass(frozen=True)
+class _Line:
+    start: tuple[float, float]
+    end: tuple[float, float]
+    duration: float
+
+    def jet(self, t: np.ndarray) -> Jet:
+        s = time_law(t / self.duration, self.duration)
+        a, b = np.asarray(self.start), np.asarray(self.end)
+        d = s[..., None] * (b - a)
+        d[0] += a
+        return Jet.from_derivatives(d)
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """A closed tcp curve ``curve(angle)``, the angle following the time law from 0 to 2 pi."""
+
+    curve: Callable[[Jet], Jet] = field(compare=False)
+    duration: float
+
+    def jet(self, t: np.ndarray) -> Jet:
+        angle = Jet.from_derivatives(2.0 * np.pi * time_law(t / self.duration, self.duration))
+        return self.curve(angle)
+
+
+@dataclass(frozen=True)
+class _Spline:
+    spline: BSpline = field(compare=False)
+    duration: float
+    t0: float
+
+    def jet(self, t: np.ndarray) -> Jet:
+        tt = t + self.t0
+        return Jet.from_derivatives(np.stack([self.spline(tt, nu=k) for k in range(ORDER + 1)]))
+
+
+@dataclass(frozen=True)
+class PathSample:
+    """A path sampled at the controller period.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Sample times ``0, ts, 2 ts, ...`` [s].
+    qa : ndarray, shape (5, n, 2)
+        ``qa[k]`` is the k-th time derivative of the arm-angle reference [rad/s^k].
+    P : ndarray, shape (5, n, 2)
+        The same for the tcp reference in {b} [m/s^k].
+    """
+
+    t: np.ndarray
+    qa: np.ndarray
+    P: np.ndarray
+
+
+@dataclass(frozen=True)
+class Path:
+    """A reference path: segments in joint space (``"joint"``) or tcp space (``"tcp"``).
+
+    Build one with :func:`joint_path`, :func:`cartesian_path`, :func:`csv_path` or
+    :func:`predefined`; evaluate it with :meth:`sample`.
+    """
+
+    name: str
+    space: Literal["joint", "tcp"]
+    segments: tuple[object, ...]
+    elbow: Literal["up", "down"] = "up"
+    description: str = ""
+
+    @property
+    def duration(self) -> float:
+        """Total duration [s]."""
+        return float(sum(s.duration for s in self.segments))
+
+    def sample(
+        self, params: RobotParameters, ts: float, *, limits: PathLimits = PathLimits()
+    ) -> PathSample:
+        """Evaluate the path at ``t = 0, ts, 2 ts, ...`` up to its duration.
+
+        Parameters
+        ----------
+        params : RobotParameters
+            The controller's model (its link lengths map tcp points to arm angles).
+        ts : float
+            Sample period [s].
+        limits : PathLimits
+            Speed and acceleration limits of the tcp.
+
+        Raises
+        ------
+        PathError
+            The path leaves the workspace, passes a singular pose, or exceeds the limits
+            (the message names the time and the point).
+        """
+        n = int(math.floor(self.duration / ts + 1e-9)) + 1
+        t = np.arange(n) * ts
+        jet = self._jet(t)
+        if self.space == "joint":
+            qa = jet
+            P = kinematics.forward(qa, params)
+        else:
+            P = jet
+            qa = self._inverse(P, t, params)
+        sample = PathSample(t=t, qa=qa.derivatives(), P=P.derivatives())
+        self._check_limits(sample, limits)
+        return sample
+
+    def _jet(self, t: np.ndarray) -> Jet:
+        c = np.empty((t.size, 2, ORDER + 1))
+        start = 0.0
+        for i, seg in enumerate(self.segments):
+            end = start + seg.duration
+            last = i == len(self.segments) - 1
+            mask = (t >= start) & ((t <= end + 1e-12) if last else (t < end))
+            if mask.any():
+                c[mask] = seg.jet(t[mask] - start).c
+            start = end
+        return Jet(c)
+
+    def _inverse(self, P: Jet, t: np.ndarray, params: RobotParameters) -> Jet:
+        """Arm-angle jet of a tcp jet: closed-form IK, then order by order ``J qa_k = P_k - ...``."""
+        try:
+            qa0 = kinematics.inverse(P.value, params, self.elbow)
+        except WorkspaceError as exc:
+            bad = np.flatnonzero(
+                ~_in_annulus(P.value, params)
+            )[0]
+            raise PathError(
+                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point "
+                f"({P.value[bad, 0]:.4f}, {P.value[bad, 1]:.4f}) m is outside the workspace "
+                f"({exc})"
+            ) from None
+        J = kinematics.jacobian(qa0, params)
+        l1, l2 = params.l
+        manip = np.abs(np.linalg.det(J)) / (l1 * l2)
+        if np.any(manip < _MIN_MANIPULABILITY):
+            bad = int(np.argmax(manip < _MIN_MANIPULABILITY))
+            raise PathError(
+                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point "
+                f"({P.value[bad, 0]:.4f}, {P.value[bad, 1]:.4f}) m is at a singular pose "
+                "(arm stretched or folded)"
+            )
+        c = np.zeros((t.size, 2, ORDER + 1))
+        c[..., 0] = qa0
+        for k in range(1, ORDER + 1):
+            partial = kinematics.forward(Jet(c[..., : k + 1]), params)
+            c[..., k] = np.linalg.solve(J, (P.c[..., k] - partial.c[..., k])[..., None])[..., 0]
+        return Jet(c)
+
+    def _check_limits(self, sample: PathSample, limits: PathLimits) -> None:
+        for k, limit, what, unit in (
+            (1, limits.max_speed, "speed", "m/s"),
+            (2, limits.max_acceleration, "acceleration", "m/s^2"),
+        ):
+            mag = np.hypot(sample.P[k, :, 0], sample.P[k, :, 1])
+            if np.any(mag > limit):
+                i = int(np.argmax(mag > limit))
+                x, z = sample.P[0, i]
+                raise PathError(
+                    f"path {self.name}: at t = {sample.t[i]:.4f} s, point ({x:.4f}, {z:.4f}) m, "
+                    f"the tcp {what} {mag[i]:.3g} {unit} exceeds the limit {limit:g} {unit}"
+                )
+
+
+def _in_annulus(P: np.ndarray, params: RobotParameters) -> np.ndarray:
+    inner, outer = kinematics.reach(params)
+    r = np.hypot(P[..., 0], P[..., 1])
+    return np.isfinite(r) & (r <= outer) & (r >= inner) & (r > 0)
+
+
+def _points(points: Sequence[Sequence[float]], what: str) -> list[tuple[float, float]]:
+    try:
+        pts = [(float(p[0]), float(p[1])) for p in points]
+        if any(len(p) != 2 for p in points):
+            raise ValueError
+    except (TypeError, ValueError, IndexError):
+        raise PathError(f"{what}: each point must be a pair of numbers, got {points!r}") from None
+    if len(pts) < 2:
+        raise PathError(f"{what}: at least two points are needed, got {len(pts)}")
+    if not all(math.isfinite(v) for p in pts for v in p):
+        raise PathError(f"{what}: points must be finite, got {pts!r}")
+    return pts
+
+
+def _durations(durations: Sequence[float], n: int, what: str) -> list[float]:
+    ds = [float(d) for d in durations]
+    if len(ds) != n:
+        raise PathError(f"{what}: {n} segment durations needed, got {len(ds)}")
+    for i, d in enumerate(ds):
+        if not (math.isfinite(d) and d > 0):
+            raise PathError(f"{what}: duration of segment {i + 1} is {d!r} s; must be > 0")
+    return ds
+
+
+def _segments(
+    points: list[tuple[float, float]], durations: list[float], hold: tuple[float, float]
+) -> tuple[object, ...]:
+    segs: list[object] = []
+    if hold[0] > 0:
+        segs.append(_Hold(points[0], hold[0]))
+    segs += [_Line(a, b, d) for a, b, d in zip(points[:-1], points[1:], durations)]
+    if hold[1] > 0:
+        segs.append(_Hold(points[-1], hold[1]))
+    return tuple(segs)
+
+
+def _hold(hold: tuple[float, float], what: str) -> tuple[float, float]:
+    h = (float(hold[0]), float(hold[1]))
+    if not all(math.isfinite(v) and v >= 0 for v in h):
+        raise PathError(f"{what}: hold times must be >= 0 s, got {hold!r}")
+    return h
+
+
+def joint_path(
+    qa_points: Sequence[Sequence[float]],
+    durations: Sequence[float],
+    *,
+    hold: tuple[float, float] = (HOLD_BEFORE, HOLD_AFTER),
+    name: str = "joint",
+) -> Path:
+    """Rest-to-rest interpolation in joint space between sets of arm angles [rad].
+
+    Each segment follows the 9th-order time law over its duration [s]; ``hold`` is the time
+    held still before and after the motion [s].
+    """
+    pts = _points(qa_points, f"path {name}")
+    ds = _durations(durations, len(pts) - 1, f"path {name}")
+    return Path(name, "joint", _segments(pts, ds, _hold(hold, f"path {name}")))
+
+
+def cartesian_path(
+    points: Sequence[Sequence[float]],
+    durations: Sequence[float],
+    *,
+    hold: tuple[float, float] = (HOLD_BEFORE, HOLD_AFTER),
+    elbow: Literal["up", "down"] = "up",
+    name: str = "cartesian",
+) -> Path:
+    """Rest-to-rest linear interpolation in tcp space between points ``(x, z)`` [m]."""
+    pts = _points(points, f"path {name}")
+    ds = _durations(durations, len(pts) - 1, f"path {name}")
+    return Path(name, "tcp", _segments(pts, ds, _hold(hold, f"path {name}")), elbow)
+
+
+def _loop_path(name: str, curve: Callable[[Jet], Jet], duration: float, description: str) -> Path:
+    start = curve(Jet(np.zeros((1, ORDER + 1)))).value[0]
+    p0 = (float(start[0]), float(start[1]))
+    segs = (_Hold(p0, HOLD_BEFORE), _Loop(curve, duration), _Hold(p0, HOLD_AFTER))
+    return Path(name, "tcp", segs, "up", description)
+
+
+def _circle(angle: Jet) -> Jet:
+    s, c = angle.sin_cos()
+    return np.stack((1.35 - 0.15 * c, 0.85 + 0.15 * s), axis=-1)
+
+
+def _rounded_square(angle: Jet) -> Jet:
+    k = 0.1
+    s, c = angle.sin_cos()
+    s3, c3 = (angle * 3.0).sin_cos()
+    x = 1.35 + 0.14 * (-(c + c3 * k)) / (1 + k)
+    z = 0.85 + 0.22 * (s - s3 * k) / (1 + k)
+    return np.stack((x, z), axis=-1)
+
+
+def _make_predefined() -> dict[str, Callable[[], Path]]:
+    square = [(1.25, 0.70), (1.25, 1.00), (1.45, 1.00), (1.45, 0.70), (1.25, 0.70)]
+    triangle = [(1.22, 0.65), (1.35, 1.05), (1.48, 0.65), (1.22, 0.65)]
+    return {
+        "A": lambda: Path(
+            "A", "tcp", _segments(square, [0.6, 0.7, 0.6, 0.7], (HOLD_BEFORE, HOLD_AFTER)),
+            description="square 0.2 x 0.3 m, rest-to-rest per side",
+        ),
+        "B": lambda: _loop_path("B", _circle, 2.5, "circle of radius 0.15 m, one turn"),
+        "C": lambda: Path(
+            "C", "tcp", _segments(triangle, [0.7, 0.7, 0.8], (HOLD_BEFORE, HOLD_AFTER)),
+            description="triangle, rest-to-rest per side",
+        ),
+        "D": lambda: _loop_path("D", _rounded_square, 2.0, "rounded square, one turn"),
+    }
+
+
+_PREDEFINED = _make_predefined()
+#: Names of the predefined paths of SPEC section 6.
+PREDEFINED: tuple[str, ...] = tuple(_PREDEFINED)
+
+
+def predefined(name: str) -> Path:
+    """One of the paths A-D of SPEC section 6 (tcp space, clockwise, held 0.2 s / 0.5 s)."""
+    try:
+        return _PREDEFINED[name.upper()]()
+    except (KeyError, AttributeError):
+        raise PathError(
+            f"unknown path {name!r}; accepted: {', '.join(PREDEFINED)} or a CSV file t,x,z"
+        ) from None
+
+
+def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Path:
+    """A tcp path through the points of a CSV file with header ``t,x,z`` [s, m, m].
+
+    The points are interpolated by a degree-9 spline whose first four derivatives vanish at
+    both ends, so the path is smooth to the fourth derivative and starts and ends at rest. Times
+    are absolute and must start at ``t >= 0`` and strictly increase; the tcp is held at the first
+    point from 0 until the first time.
+
+    Raises
+    ------
+    InputFileError
+        Missing file, wrong header, a non-numeric or missing value (names the line).
+    PathError
+        Fewer than two points, or times not increasing (names the line).
+    """
+    file = FilePath(file)
+    what = f"path file {file}"
+    try:
+        with file.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise InputFileError(f"{what}: not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{what}: cannot read: {exc}") from None
+    rows = [(i + 1, r) for i, r in enumerate(rows) if r and any(c.strip() for c in r)]
+    if not rows or [c.strip().lower() for c in rows[0][1]] != ["t", "x", "z"]:
+        got = ",".join(rows[0][1]) if rows else "an empty file"
+        raise InputFileError(f"{what}, line 1: header must be 't,x,z', got {got!r}")
+    data = []
+    for line, row in rows[1:]:
+        if len(row) != 3:
+            raise InputFileError(f"{what}, line {line}: 3 values t,x,z expected, got {len(row)}")
+        try:
+            values = [float(c) for c in row]
+        except ValueError:
+            raise InputFileError(f"{what}, line {line}: not a number in {','.join(row)!r}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise InputFileError(f"{what}, line {line}: values must be finite, got {row!r}")
+        data.append((line, *values))
+    if len(data) < 2:
+        raise PathError(f"{what}: at least two points are needed, got {len(data)}")
+    arr = np.array([d[1:] for d in data])
+    t = arr[:, 0]
+    if t[0] < 0:
+        raise PathError(f"{what}, line {data[0][0]}: the first time {t[0]:g} s must be >= 0")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0)) + 1
+        raise PathError(
+            f"{what}, line {data[i][0]}: time {t[i]:g} s does not increase "
+            f"(previous {t[i - 1]:g} s)"
+        )
+    rest = [(k, 0.0) for k in range(1, ORDER + 1)]
+    spline = make_interp_spline(t, arr[:, 1:], k=2 * ORDER + 1, bc_type=(rest, rest))
+    first = (float(arr[0, 1]), float(arr[0, 2]))
+    segs: list[object] = [_Hold(first, float(t[0]))] if t[0] > 0 else []
+    segs.append(_Spline(spline, float(t[-1] - t[0]), float(t[0])))
+    return Path(file.stem, "tcp", tuple(segs), elbow, f"tcp path through the points of {file}")
+
+
+def get_path(spec: str | Path) -> Path:
+    """A path from a name (``"A"``-``"D"``), a CSV file name, or a :class:`Path` (returned as is)."""
+    if isinstance(spec, Path):
+        return spec
+    if not isinstance(spec, str):
+        raise PathError(f"path {spec!r}: must be one of {', '.join(PREDEFINED)} or a CSV file")
+    if spec.upper() in _PREDEFINED:
+        return predefined(spec)
+    if spec.lower().endswith(".csv"):
+        return csv_path(spec)
+    raise PathError(f"unknown path {spec!r}; accepted: {', '.join(PREDEFINED)} or a CSV file t,x,z")

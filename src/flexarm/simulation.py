@@ -1,0 +1,250 @@
+"""The front door: :func:`simulate` runs a :class:`~flexarm.scenarios.Scenario` and returns its signals.
+
+Pipeline (one stage per module): path sampled at Ts (:mod:`flexarm.paths`) -> motor reference
+and feed-forward (:mod:`flexarm.feedforward`) -> sampled closed loop with the effects, the robot
+integrated between samples (:mod:`flexarm._kernel`, compiled; or the readable NumPy reference
+loop of this module) -> sensors and signals as an ``xarray.Dataset`` (SPEC section 10).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import xarray as xr
+
+from . import __version__, _kernel, accelerometer, dynamics, kinematics
+from .controller import Pid
+from .errors import SimulationError
+from .feedforward import FeedForward, feedforward
+from .paths import PathSample
+from .scenarios import Scenario
+
+__all__ = ["simulate", "SIGNALS", "STREAMS", "MAX_SUBSTEP", "substeps", "prepare", "Prepared"]
+
+#: Longest RK4 step between controller samples [s]. The fastest dynamics are the smoothed
+#: Coulomb friction near zero motor speed (time constant ~0.14 ms at the nominal parameters)
+#: and the torque ripple (up to ~700 Hz on paths A-D); at 0.1 ms the integration error stays
+#: far below the 1 um tcp accuracy required (tested against a tight-tolerance solver).
+MAX_SUBSTEP = 1e-4
+
+#: The run's random streams, spawned from its seed in this order (one per effect), so that the
+#: motor-angle noise does not depend on the accelerometer settings, and vice versa.
+STREAMS = ("qm_noise", "acc_noise")
+
+#: Recorded signals: name -> (second dimension, unit, description). Order as in SPEC 10.
+SIGNALS: dict[str, tuple[str, str, str]] = {
+    "P_ref": ("axis", "m", "reference tcp position in {b}"),
+    "P": ("axis", "m", "true tcp position in {b}"),
+    "qa_ref": ("joint", "rad", "reference arm angles"),
+    "qa": ("joint", "rad", "true arm angles"),
+    "qa_dot": ("joint", "rad/s", "true arm angular rates"),
+    "qa_ddot": ("joint", "rad/s^2", "true arm angular accelerations"),
+    "qm_ref": ("joint", "rad", "motor angle reference, motor side"),
+    "qm": ("joint", "rad", "true motor angles, motor side"),
+    "qm_meas": ("joint", "rad", "measured motor angles, motor side"),
+    "tau_ffw": ("joint", "N m", "feed-forward motor torque"),
+    "tau_m": ("joint", "N m", "commanded motor torque (feed-forward + PID)"),
+    "u_m": ("joint", "N m", "applied motor torque (with ripple and disturbance)"),
+    "acc": ("sensor_axis", "m/s^2", "true specific force at the nominal sensor point, nominal {s}"),
+    "acc_meas": ("sensor_axis", "m/s^2", "accelerometer measurement"),
+}
+COORDS = {"axis": ["x", "z"], "joint": ["1", "2"], "sensor_axis": ["xs", "zs"]}
+
+
+def substeps(ts: float) -> int:
+    """RK4 steps per sample period: the fewest with a step no longer than :data:`MAX_SUBSTEP`."""
+    return max(1, math.ceil(ts / MAX_SUBSTEP - 1e-9))
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Everything the closed loop needs, computed before it runs (useful to estimators too)."""
+
+    scenario: Scenario
+    robot: object  # RobotParameters with the complexity switches applied
+    ffw_robot: object  # the feed-forward's model, complexity applied
+    sample: PathSample
+    ff: FeedForward
+    x0: np.ndarray
+    qm_noise: np.ndarray
+    acc_noise: np.ndarray
+
+
+def prepare(sc: Scenario) -> Prepared:
+    """Sample the path, compute the feed-forward, the initial state and the noise streams."""
+    robot = sc.complexity.apply(sc.robot)
+    ffw_robot = sc.complexity.apply(sc.ffw_robot)
+    ts = sc.ts
+    sample = sc.path.sample(ffw_robot, ts, limits=sc.limits)
+    ff = feedforward(sample, ffw_robot, ts)
+    q0, _ = dynamics.static_equilibrium(sample.qa[0, 0], robot)
+    x0 = np.concatenate((q0, np.zeros(4)))
+    n = sample.t.size
+    qm_rng, acc_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(sc.seed).spawn(len(STREAMS)))
+    if sc.noise is not None:
+        qm_noise = qm_rng.standard_normal((n, 2)) * sc.noise.sigma_qm
+        acc_noise = acc_rng.standard_normal((n, 2)) * sc.noise.sigma_acc
+    else:
+        qm_noise = acc_noise = np.zeros((n, 2))
+    return Prepared(sc, robot, ffw_robot, sample, ff, x0, qm_noise, acc_noise)
+
+
+def simulate(sc: Scenario, *, engine: Literal["compiled", "reference"] = "compiled") -> xr.Dataset:
+    """Run a scenario and return its signals (SPEC section 10).
+
+    Parameters
+    ----------
+    sc : Scenario
+        From :func:`flexarm.scenario`.
+    engine : {"compiled", "reference"}
+        ``"compiled"`` (default) runs the numba kernel; ``"reference"`` the readable NumPy
+        loop built from the public model functions (slow: for testing and reading).
+
+    Returns
+    -------
+    xarray.Dataset
+        Dimensions ``t``, ``axis`` (x, z), ``joint`` ("1", "2"), ``sensor_axis`` (xs, zs); the
+        signals of :data:`SIGNALS`; attributes ``scenario``, ``path``, ``seed``, ``ts``,
+        ``flexarm_version`` and the full settings as JSON.
+
+    Raises
+    ------
+    PathError
+        The path leaves the workspace or exceeds its limits.
+    SimulationError
+        The run diverged (the message gives the time and the state).
+    """
+    prep = prepare(sc)
+    if engine == "compiled":
+        loop = _closed_loop_compiled
+    elif engine == "reference":
+        loop = _closed_loop_reference
+    else:
+        raise ValueError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
+    qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m = loop(prep)
+    return _dataset(prep, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m)
+
+
+def _closed_loop_compiled(prep: Prepared) -> np.ndarray:
+    sc = prep.scenario
+    p = _kernel.pack_robot(prep.robot, sc.controller)
+    e = _kernel.pack_effects(sc.torque_ripple, sc.resolver_ripple, sc.motor_chirp, sc.tcp_force,
+                             sc.path.duration)
+    out, status, k, x = _kernel.closed_loop(
+        p, e, prep.ff.qm_ref, prep.ff.tau_ffw, prep.qm_noise, prep.x0, sc.ts, substeps(sc.ts)
+    )
+    if status != _kernel.OK:
+        _diverged(sc, status, k, x)
+    return out
+
+
+def _diverged(sc: Scenario, status: int, k: int, x: np.ndarray) -> None:
+    why = {
+        _kernel.NON_FINITE: "the state is no longer finite",
+        _kernel.DEFLECTION: f"a joint deflection exceeds {_kernel.MAX_DEFLECTION} rad",
+    }[status]
+    raise SimulationError(
+        f"scenario {sc.name} on path {sc.path.name} diverged at t = {k * sc.ts:.4f} s: {why}; "
+        f"q = [{', '.join(f'{v:.6g}' for v in x[:4])}] rad, "
+        f"q' = [{', '.join(f'{v:.6g}' for v in x[4:])}] rad/s"
+    )
+
+
+def _closed_loop_reference(prep: Prepared) -> np.ndarray:
+    """The sampled closed loop in plain NumPy, composed of the public model functions.
+
+    Same scheme as the kernel: measure, PID, hold, then RK4 with :func:`substeps` steps of the
+    continuous robot (ripple and chirp evaluated with the current state and time).
+    """
+    sc = prep.scenario
+    robot, ts, n_sub = prep.robot, sc.ts, substeps(sc.ts)
+    eta = np.asarray(robot.eta)
+    t_end = sc.path.duration
+    n = prep.sample.t.size
+    pid = Pid(sc.controller)
+    out = np.zeros((7, n, 2))
+
+    def applied(x: np.ndarray, tau_m: np.ndarray, t: float) -> np.ndarray:
+        u = tau_m.copy()
+        if sc.torque_ripple is not None:
+            u = u + sc.torque_ripple.torque(eta * x[2:4], tau_m)
+        if sc.motor_chirp is not None:
+            u = u + sc.motor_chirp.torque(t, t_end)
+        return u
+
+    def xdot(x: np.ndarray, tau_m: np.ndarray, t: float) -> np.ndarray:
+        force = sc.tcp_force.force(t) if sc.tcp_force is not None else None
+        qdd = dynamics.forward_dynamics(x[:4], x[4:], applied(x, tau_m, t), robot, tcp_force=force)
+        return np.concatenate((x[4:], qdd))
+
+    x = prep.x0.copy()
+    h = ts / n_sub
+    for k in range(n):
+        t = k * ts
+        dq = x[:2] - x[2:4]
+        if not np.all(np.isfinite(x)):
+            _diverged(sc, _kernel.NON_FINITE, k, x)
+        if np.any(np.abs(dq) > _kernel.MAX_DEFLECTION):
+            _diverged(sc, _kernel.DEFLECTION, k, x)
+        qm = eta * x[2:4]
+        qm_meas = qm + prep.qm_noise[k]
+        if sc.resolver_ripple is not None:
+            qm_meas = qm_meas + sc.resolver_ripple.error(qm)
+        tau_m = pid.step(prep.ff.qm_ref[k], qm_meas, prep.ff.tau_ffw[k])
+        out[3:, k] = qm, qm_meas, tau_m, applied(x, tau_m, t)
+        out[:3, k] = x[:2], x[4:6], xdot(x, tau_m, t)[4:6]
+        if k + 1 < n:
+            for s in range(n_sub):
+                ti = t + s * h
+                k1 = xdot(x, tau_m, ti)
+                k2 = xdot(x + 0.5 * h * k1, tau_m, ti + 0.5 * h)
+                k3 = xdot(x + 0.5 * h * k2, tau_m, ti + 0.5 * h)
+                k4 = xdot(x + h * k3, tau_m, ti + h)
+                x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return out
+
+
+def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m) -> xr.Dataset:  # noqa: ANN001
+    sc, robot = prep.scenario, prep.robot
+    acc = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot)
+    if sc.mounting is None:
+        acc_true_mount = acc
+    else:
+        acc_true_mount = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot, sc.mounting)
+    acc_meas = acc_true_mount + np.asarray(sc.drift) + prep.acc_noise
+    values = {
+        "P_ref": prep.sample.P[0],
+        "P": kinematics.forward(qa, robot),
+        "qa_ref": prep.sample.qa[0],
+        "qa": qa,
+        "qa_dot": qa_dot,
+        "qa_ddot": qa_ddot,
+        "qm_ref": prep.ff.qm_ref,
+        "qm": qm,
+        "qm_meas": qm_meas,
+        "tau_ffw": prep.ff.tau_ffw,
+        "tau_m": tau_m,
+        "u_m": u_m,
+        "acc": acc,
+        "acc_meas": acc_meas,
+    }
+    data_vars = {
+        name: (("t", dim), values[name], {"units": unit, "long_name": doc})
+        for name, (dim, unit, doc) in SIGNALS.items()
+    }
+    coords = {"t": ("t", prep.sample.t, {"units": "s", "long_name": "time"}), **COORDS}
+    attrs = {
+        "title": f"flexarm simulation: scenario {sc.name}, path {sc.path.name}",
+        "scenario": sc.name,
+        "scenario_version": sc.version,
+        "path": sc.path.name,
+        "seed": sc.seed,
+        "ts": sc.ts,
+        "flexarm_version": __version__,
+        "settings": json.dumps(sc.summary(), sort_keys=True),
+    }
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
