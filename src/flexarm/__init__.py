@@ -21,6 +21,7 @@ from . import accelerometer, dynamics, effects, errors, kinematics, paths  # noq
 from .accelerometer import Mounting  # noqa: E402
 from .dynamics import ModelComplexity  # noqa: E402
 from .errors import FlexarmError  # noqa: E402
+from .linearize import linearize  # noqa: E402
 from .parameters import ControllerParameters, RobotParameters  # noqa: E402
 from .paths import Path, PathLimits  # noqa: E402
 from .scenarios import Scenario, scenario  # noqa: E402
@@ -29,6 +30,7 @@ from .simulation import simulate  # noqa: E402
 __all__ = [
     "__version__",
     "simulate",
+    "linearize",
     "scenario",
     "Scenario",
     "RobotParameters",

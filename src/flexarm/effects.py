@@ -248,7 +248,9 @@ class ModelError:
     def draw(self, rng: np.random.Generator) -> ModelError:
         """Errors drawn uniformly in ``[-range, +range]`` per field, with these as ranges."""
         u = rng.uniform(-1.0, 1.0, size=len(MODEL_ERROR_FIELDS))
-        return ModelError(**{n: abs(getattr(self, n)) * x for n, x in zip(MODEL_ERROR_FIELDS, u)})
+        return ModelError(
+            **{n: abs(r) * x if (r := getattr(self, n)) else 0.0 for n, x in zip(MODEL_ERROR_FIELDS, u)}
+        )
 
     def is_zero(self) -> bool:
         return all(getattr(self, n) == 0.0 for n in MODEL_ERROR_FIELDS)

@@ -22,7 +22,6 @@ from typing import Callable, Literal, Sequence
 
 import numpy as np
 from numpy.polynomial import Polynomial
-from scipy.interpolate import BSpline, make_interp_spline
 
 from . import kinematics
 from ._jet import Jet
@@ -141,7 +140,7 @@ class _Loop:
 
 @dataclass(frozen=True)
 class _Spline:
-    spline: BSpline = field(compare=False)
+    spline: object = field(compare=False)  # scipy.interpolate.BSpline
     duration: float
     t0: float
 
@@ -463,6 +462,8 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
             f"{what}, line {data[i][0]}: time {t[i]:g} s does not increase "
             f"(previous {t[i - 1]:g} s)"
         )
+    from scipy.interpolate import make_interp_spline  # only CSV paths need it (import cost)
+
     rest = [(k, 0.0) for k in range(1, ORDER + 1)]
     spline = make_interp_spline(t, arr[:, 1:], k=2 * ORDER + 1, bc_type=(rest, rest))
     first = (float(arr[0, 1]), float(arr[0, 2]))

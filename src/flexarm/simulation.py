@@ -25,11 +25,14 @@ from .scenarios import Scenario
 
 __all__ = ["simulate", "SIGNALS", "STREAMS", "MAX_SUBSTEP", "substeps", "prepare", "Prepared"]
 
-#: Longest RK4 step between controller samples [s]. The fastest dynamics are the smoothed
-#: Coulomb friction near zero motor speed (time constant ~0.14 ms at the nominal parameters)
-#: and the torque ripple (up to ~700 Hz on paths A-D); at 0.1 ms the integration error stays
-#: far below the 1 um tcp accuracy required (tested against a tight-tolerance solver).
-MAX_SUBSTEP = 1e-4
+#: Longest RK4 step between controller samples [s] (8 steps per 1 ms sample). The fastest
+#: dynamics are the smoothed Coulomb friction near zero motor speed (time constant ~0.14 ms at
+#: the nominal parameters) and the torque ripple (up to ~700 Hz on paths A-D). Measured against
+#: a closed loop integrated by DOP853 at rtol 1e-12 (sim1, paths A and D), the tcp differs by
+#: 0.001-0.09 um at this step, 0.04-0.2 um at 0.25 ms; the open-loop replay of the ideal run on
+#: path A (which amplifies integration error through the Stribeck friction's negative slope)
+#: by 0.07 um here and 1.1 um at 0.2 ms. The requirement is 1 um.
+MAX_SUBSTEP = 1.25e-4
 
 #: The run's random streams, spawned from its seed in this order (one per effect), so that the
 #: motor-angle noise does not depend on the accelerometer settings, and vice versa.

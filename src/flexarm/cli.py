@@ -1,0 +1,214 @@
+"""The ``flexarm`` command line: a thin shell over the library.
+
+Bad input ends with exit status 2 and a one- or two-line message on stderr (no traceback
+unless ``--debug``); a run that fails (diverges) with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import FlexarmError
+
+__all__ = ["main"]
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (accepted: 0, 1, 2, ...)") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative (accepted: 0, 1, 2, ...)")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (accepted: 1, 2, ...)") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
+    return value
+
+
+def _scenario_from_args(args: argparse.Namespace):  # noqa: ANN202
+    from . import scenario
+    from .parameters import ControllerParameters, RobotParameters, load_parameters
+
+    overrides: dict[str, object] = {}
+    if args.params is not None:
+        sets = load_parameters(args.params)
+        overrides["robot"] = sets[RobotParameters]
+        overrides["controller"] = sets[ControllerParameters]
+    if args.ts is not None:
+        overrides["ts"] = args.ts
+    return scenario(args.scenario, args.path, seed=args.seed, **overrides)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from . import simulate
+    from .io import format_for, write_dataset
+    from .metrics import summary
+
+    format_for(args.out, args.format)  # refuse a bad destination before computing
+    sc = _scenario_from_args(args)
+    ds = simulate(sc)
+    write_dataset(ds, args.out, args.format)
+    s = summary(ds)
+    print(f"scenario {sc.name}, path {sc.path.name}, seed {sc.seed}, Ts {sc.ts:g} s, "
+          f"{ds.sizes['t']} samples -> {args.out}")
+    print(f"tcp error: max {s['tcp_err_max'] * 1e3:.4f} mm, rms {s['tcp_err_rms'] * 1e3:.4f} mm")
+    print(f"peak motor torque: {s['tau_m_peak_1']:.3f} N m (joint 1), {s['tau_m_peak_2']:.3f} N m (joint 2)")
+    if args.plot is not None:
+        from .plotting import run_plot
+
+        run_plot(ds, out=args.plot)
+        print(f"plot -> {args.plot}")
+    return 0
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    import shlex
+    import tomllib
+
+    from .batch import Study, batch, read_summary
+    from .parameters import load_parameters
+
+    params = None
+    if args.params is not None:
+        load_parameters(args.params)  # validates the file (clear errors before any run)
+        params = tomllib.loads(args.params.read_text("utf-8"))
+    study = Study(args.scenario, tuple(p for p in args.path.split(",") if p), args.runs,
+                  seed=args.seed, keep_signals=args.keep_signals, params=params, ts=args.ts)
+    command = shlex.join(["flexarm", *sys.argv[1:]])
+    summary = batch(study, args.out, scheduler=args.scheduler, workers=args.workers, command=command)
+    rows = read_summary(summary)
+    failed = [r for r in rows if r["status"] != "ok"]
+    ok = [float(r["tcp_err_max"]) for r in rows if r["status"] == "ok"]
+    print(f"{len(rows)} runs of {study.scenario} on {','.join(study.paths)} -> {summary}")
+    if ok:
+        print(f"tcp error max over runs: {max(ok) * 1e3:.4f} mm; median of run maxima "
+              f"{sorted(ok)[len(ok) // 2] * 1e3:.4f} mm")
+    if failed:
+        print(f"{len(failed)} run(s) failed (see the 'error' column), e.g. run {failed[0]['run']}: "
+              f"{failed[0]['error']}")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .parameters import ControllerParameters, RobotParameters, load_parameters
+    from .scenarios import registered
+
+    if args.params is not None:
+        sets = load_parameters(args.params)
+        robot, controller = sets[RobotParameters], sets[ControllerParameters]
+        source = str(args.params)
+    else:
+        robot, controller = RobotParameters.nominal(), ControllerParameters.nominal()
+        source = "nominal (flexarm/data/nominal.toml)"
+    print(f"Parameters: {source}")
+    for params in (robot, controller):
+        print(f"  [{params._table}]")
+        for name, unit, doc in params.describe():
+            v = getattr(params, name)
+            text = f"{v[0]:.6g}, {v[1]:.6g}" if isinstance(v, tuple) else f"{v:.6g}"
+            print(f"    {name:<8} {text:<22} {unit:<12} {doc}")
+    print("Scenarios:")
+    for spec in registered():
+        print(f"  {spec.name:<6} (v{spec.version})  {spec.description}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="flexarm",
+        description="Simulator of a 2-DOF flexible-joint industrial manipulator with a tool accelerometer.",
+    )
+    parser.add_argument("--version", action="version", version=f"flexarm {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--scenario", required=True, metavar="NAME",
+                       help="registered scenario: sim1, sim2, sim3, sim4 or ideal (see 'flexarm info')")
+        p.add_argument("--seed", type=_seed, default=0, metavar="N",
+                       help="seed of the run's random streams, an integer >= 0 (default 0)")
+        p.add_argument("--params", type=Path, metavar="FILE.toml",
+                       help="TOML file with [robot] and/or [controller] values replacing the nominal ones")
+        p.add_argument("--ts", type=_positive_float, metavar="SECONDS",
+                       help="controller sample period in s (default 0.001)")
+
+    run = sub.add_parser("run", help="simulate one scenario on one path and write its signals",
+                         description="Simulate one scenario on one path; write the signals and print a summary.")
+    common(run)
+    run.add_argument("--path", required=True, metavar="{A,B,C,D,FILE.csv}",
+                     help="predefined path A-D, or a CSV file with columns t,x,z (s, m, m)")
+    run.add_argument("--out", required=True, type=Path, metavar="FILE",
+                     help="output file: .nc (NetCDF), .mat (MATLAB) or .csv")
+    run.add_argument("--format", choices=("nc", "mat", "csv"),
+                     help="output format, overriding the file extension")
+    run.add_argument("--plot", type=Path, metavar="FILE.png", help="also draw the run's overview figure")
+    run.set_defaults(func=_cmd_run)
+
+    bat = sub.add_parser(
+        "batch", help="run a Monte Carlo study of many runs on Dask",
+        description="Run N runs per path of one scenario (seeds spawned from --seed by run index; "
+                    "model errors drawn per run within the scenario's range) and write "
+                    "DIR/summary.csv. Restartable: the same command completes an interrupted study.")
+    common(bat)
+    bat.add_argument("--path", required=True, metavar="A[,B,...]",
+                     help="comma-separated paths (A-D or CSV files); each gets --runs runs")
+    bat.add_argument("--runs", required=True, type=_count, metavar="N", help="runs per path, an integer >= 1")
+    bat.add_argument("--out", required=True, type=Path, metavar="DIR", help="study directory")
+    bat.add_argument("--scheduler", default="local", metavar="serial|local|ADDRESS",
+                     help="'serial' (in this process), 'local' (default: a LocalCluster of --workers "
+                          "processes) or the address of a running Dask scheduler, e.g. tcp://host:8786")
+    bat.add_argument("--workers", type=_count, metavar="K",
+                     help="worker processes of the local cluster (default: the machine's cores)")
+    bat.add_argument("--keep-signals", action="store_true", help="also keep each run's signals as DIR/runs/<run>.nc")
+    bat.set_defaults(func=_cmd_batch)
+
+    info = sub.add_parser("info", help="print the parameter set and the scenario table",
+                          description="Print the parameter set (nominal or --params) and the registered scenarios.")
+    info.add_argument("--params", type=Path, metavar="FILE.toml", help="a user's parameter file to show")
+    info.set_defaults(func=_cmd_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``flexarm`` command; returns the exit status."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except FlexarmError as exc:
+        if args.debug:
+            raise
+        print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"flexarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,457 @@
+"""Figures of a run and of the paths, and an animation of the arm (matplotlib).
+
+Naming follows python-control: the ``*_plot`` functions draw and return a
+:class:`matplotlib.figure.Figure`; what they show is computed by plain functions without
+matplotlib (:func:`arm_pose`, :func:`direction_arrows`, :func:`frame_indices`), which can be
+tested and reused on their own.
+
+- :func:`run_plot`: overview of one run (tcp path, tcp error, motor torques, accelerometer).
+- :func:`paths_plot`: the predefined paths A-D (like figure 4.1 of the report).
+- :func:`arm_animation`: an animated GIF of the arm, the motor-side pose and the tcp trace.
+
+Figures are :class:`~matplotlib.figure.Figure` objects, not pyplot state, so this works headless
+and never opens a window. This module is the only one that imports matplotlib; the core of
+flexarm imports it lazily (``flexarm.cli``, the ``ds.flexarm.plot()`` accessor), so
+``import flexarm`` stays light. Every file is written atomically (:func:`flexarm.io.atomic_path`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from . import kinematics, paths
+from .errors import InputFileError, ParameterError
+from .io import atomic_path
+from .metrics import summary, tcp_error
+from .parameters import RobotParameters
+
+__all__ = [
+    "run_plot",
+    "paths_plot",
+    "arm_animation",
+    "arm_pose",
+    "ArmPose",
+    "direction_arrows",
+    "frame_indices",
+    "robot_parameters",
+    "figure_format",
+    "FIGURE_FORMATS",
+    "MAX_FRAMES",
+]
+
+#: Extensions :func:`run_plot` and :func:`paths_plot` can write (matplotlib's Agg formats).
+FIGURE_FORMATS: dict[str, str] = {
+    f".{ext}": ext for ext in ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff", "webp")
+}
+#: Default cap on the number of frames of :func:`arm_animation` (keeps GIFs small and quick).
+MAX_FRAMES = 150
+
+_JOINT_COLORS = {"1": "tab:blue", "2": "tab:orange"}
+_AXIS_COLORS = {"xs": "tab:blue", "zs": "tab:orange", "x": "tab:blue", "z": "tab:orange"}
+_RUN_SIGNALS = ("P_ref", "P", "tau_m", "u_m", "acc", "acc_meas")
+_ARM_SIGNALS = ("P_ref", "qa", "qm")
+
+
+# -- computing (no matplotlib) ---------------------------------------------------------------
+
+
+def figure_format(out: str | os.PathLike) -> str:
+    """The image format of a figure file from its extension (``"png"``, ``"pdf"``, ``"svg"`` ...).
+
+    Raises
+    ------
+    InputFileError
+        An extension matplotlib cannot write (the message lists the accepted ones).
+    """
+    ext = Path(out).suffix.lower()
+    if ext not in FIGURE_FORMATS:
+        raise InputFileError(
+            f"{out}: unknown figure extension {ext or '(none)'!r}; accepted: "
+            f"{', '.join(sorted(FIGURE_FORMATS))}"
+        )
+    return FIGURE_FORMATS[ext]
+
+
+def _gif_format(out: str | os.PathLike) -> None:
+    ext = Path(out).suffix.lower()
+    if ext != ".gif":
+        raise InputFileError(f"{out}: an animation is written as GIF; the extension must be .gif, got {ext or '(none)'!r}")
+
+
+def _require(ds: xr.Dataset, names: tuple[str, ...], what: str) -> None:
+    missing = [n for n in names if n not in ds.data_vars]
+    if missing:
+        raise InputFileError(
+            f"{what} needs the run signals {', '.join(names)}; this dataset lacks {', '.join(missing)} "
+            "(is it a flexarm run?)"
+        )
+
+
+def robot_parameters(ds: xr.Dataset) -> RobotParameters:
+    """The robot parameters a run was made with (its ``settings`` attribute), else the nominal ones."""
+    text = ds.attrs.get("settings")
+    if text is None:
+        return RobotParameters.nominal()
+    try:
+        d = json.loads(text)["robot"]
+        return RobotParameters(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InputFileError(f"run attribute 'settings': no usable robot parameters ({exc})") from None
+
+
+@dataclass(frozen=True)
+class ArmPose:
+    """Joint positions of the drawn arm over time, each of shape ``(n, 2)`` as ``(x, z)`` [m].
+
+    ``elbow``/``tcp``: the arm, its joint deflection ``qa - qm/eta`` multiplied by the
+    exaggeration; ``elbow_motor``/``tcp_motor``: the pose the motor angles alone give
+    (``qa = qm/eta``, a rigid gear). The base is at the origin.
+    """
+
+    t: np.ndarray
+    elbow: np.ndarray
+    tcp: np.ndarray
+    elbow_motor: np.ndarray
+    tcp_motor: np.ndarray
+
+
+def _elbow(qa: np.ndarray, params: RobotParameters) -> np.ndarray:
+    l1 = params.l[0]
+    return np.stack((l1 * np.sin(qa[..., 0]), l1 * np.cos(qa[..., 0])), axis=-1)
+
+
+def arm_pose(ds: xr.Dataset, *, exaggerate: float = 1.0, params: RobotParameters | None = None) -> ArmPose:
+    """Elbow and tcp positions of the arm and of its motor side at every sample of a run.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A run (uses ``qa``, ``qm`` and the link lengths and gear ratios of its settings).
+    exaggerate : float
+        Factor on the joint deflection ``qa - qm/eta`` in the drawn arm (1: the true arm).
+    params : RobotParameters, optional
+        Link lengths and gear ratios; default those recorded in the run.
+    """
+    _require(ds, ("qa", "qm"), "arm_pose")
+    params = robot_parameters(ds) if params is None else params
+    qa = ds["qa"].transpose("t", "joint").values
+    q_motor = ds["qm"].transpose("t", "joint").values / np.asarray(params.eta)
+    drawn = q_motor + exaggerate * (qa - q_motor)
+    return ArmPose(
+        t=ds["t"].values,
+        elbow=_elbow(drawn, params),
+        tcp=kinematics.forward(drawn, params),
+        elbow_motor=_elbow(q_motor, params),
+        tcp_motor=kinematics.forward(q_motor, params),
+    )
+
+
+def direction_arrows(P: np.ndarray, P_dot: np.ndarray, n: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Where to draw arrows showing the direction of travel along a sampled path.
+
+    The path is split into its moving stretches (between stops, where the speed falls below
+    0.1 % of its peak: the corners of a rest-to-rest path); every stretch gets at least one
+    arrow and ``n`` in all are spread over the stretches by length, each at the middle of its
+    share of the stretch's arc length.
+
+    Parameters
+    ----------
+    P, P_dot : ndarray, shape (m, 2)
+        Tcp positions [m] and velocities [m/s] at the samples.
+    n : int
+        Number of arrows wanted (more if there are more stretches).
+
+    Returns
+    -------
+    positions, directions : ndarray, shape (k, 2)
+        Arrow positions [m] and unit directions of travel.
+    """
+    speed = np.hypot(P_dot[:, 0], P_dot[:, 1])
+    if speed.size == 0 or speed.max() <= 0:
+        return np.empty((0, 2)), np.empty((0, 2))
+    moving = speed > 1e-3 * speed.max()
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], moving.astype(int), [0]))))
+    stretches = list(zip(edges[::2], edges[1::2]))
+    step = np.concatenate(([0.0], np.hypot(*np.diff(P, axis=0).T)))
+    lengths = [step[a + 1 : b].sum() for a, b in stretches]
+    total = sum(lengths)
+    counts = [max(1, round(n * length / total)) for length in lengths]
+    idx = []
+    for (a, b), k in zip(stretches, counts):
+        s = np.cumsum(step[a:b]) - step[a]
+        targets = (np.arange(k) + 0.5) / k * s[-1]
+        idx += list(a + np.searchsorted(s, targets).clip(0, b - a - 1))
+    idx = np.asarray(idx, dtype=int)
+    return P[idx], P_dot[idx] / speed[idx, None]
+
+
+def frame_indices(n_samples: int, ts: float, *, fps: int = 25, stride: int | None = None,
+                  max_frames: int = MAX_FRAMES) -> np.ndarray:
+    """Sample indices shown as animation frames, always including the first and the last.
+
+    With ``stride=None`` every ``1/(fps ts)``-th sample (real time at ``fps``), thinned further
+    if that gives more than ``max_frames`` frames.
+    """
+    if stride is None:
+        stride = max(1, round(1.0 / (fps * ts)))
+        stride = max(stride, math.ceil(n_samples / max_frames))
+    idx = np.arange(0, n_samples, stride)
+    if idx[-1] != n_samples - 1:
+        idx = np.append(idx, n_samples - 1)
+    return idx
+
+
+# -- drawing ----------------------------------------------------------------------------------
+
+
+def _figure(**kw: object) -> Figure:
+    fig = Figure(layout="constrained", **kw)
+    FigureCanvasAgg(fig)  # a canvas of its own: savefig and animation work without pyplot
+    return fig
+
+
+def _save(fig: Figure, out: str | os.PathLike | None, dpi: float = 120) -> None:
+    if out is None:
+        return
+    fmt = figure_format(out)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format=fmt, dpi=dpi)
+
+
+def _title(ds: xr.Dataset) -> str:
+    a = ds.attrs
+    return f"flexarm run: scenario {a.get('scenario', '?')}, path {a.get('path', '?')}, seed {a.get('seed', '?')}"
+
+
+def run_plot(ds: xr.Dataset, *, out: str | os.PathLike | None = None) -> Figure:
+    """Overview figure of one run: tcp path, tcp error, motor torques and accelerometer.
+
+    Four panels: the reference and true tcp path in the x-z plane (equal axes, start marked);
+    the tcp error over time [mm]; the commanded ``tau_m`` and applied ``u_m`` motor torques per
+    joint [N m]; the true ``acc`` and measured ``acc_meas`` specific force per sensor axis
+    [m/s^2]. The figure title gives scenario, path and seed.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A run from :func:`flexarm.simulate` or :func:`flexarm.io.read_dataset`.
+    out : path, optional
+        Also save the figure there (format from the extension: png, pdf, svg, ...).
+
+    Raises
+    ------
+    InputFileError
+        ``out`` has an extension matplotlib cannot write, or its directory does not exist, or
+        ``ds`` is not a run.
+    """
+    if out is not None:
+        figure_format(out)  # refuse a bad destination before drawing
+    _require(ds, _RUN_SIGNALS, "run_plot")
+    t = ds["t"].values
+    fig = _figure(figsize=(12, 8))
+    (ax_path, ax_err), (ax_tau, ax_acc) = fig.subplots(2, 2)
+    fig.suptitle(_title(ds), fontsize="x-large")
+
+    # tcp path
+    P_ref = ds["P_ref"].transpose("t", "axis").values
+    P = ds["P"].transpose("t", "axis").values
+    ax_path.plot(P_ref[:, 0], P_ref[:, 1], color="0.6", lw=3, label="reference")
+    ax_path.plot(P[:, 0], P[:, 1], color="tab:red", lw=1, label="true")
+    ax_path.plot(P_ref[0, 0], P_ref[0, 1], ls="none", marker="*", ms=12, color="k", label="start")
+    ax_path.set_aspect("equal", adjustable="datalim")
+    ax_path.set(xlabel="x [m]", ylabel="z [m]", title="tcp path")
+    ax_path.legend(loc="best", fontsize="small")
+    ax_path.grid(alpha=0.3)
+
+    # tcp error
+    s = summary(ds)
+    ax_err.plot(t, tcp_error(ds).values * 1e3, color="tab:red", label="|P - P_ref|")
+    ax_err.set(xlabel="t [s]", ylabel="tcp error [mm]",
+               title=f"tcp error: max {s['tcp_err_max'] * 1e3:.3g} mm, rms {s['tcp_err_rms'] * 1e3:.3g} mm")
+    ax_err.set_ylim(bottom=0)
+    ax_err.legend(loc="upper right", fontsize="small")
+    ax_err.grid(alpha=0.3)
+
+    # motor torques
+    for j in ds["joint"].values:
+        c = _JOINT_COLORS.get(str(j))
+        ax_tau.plot(t, ds["u_m"].sel(joint=j).values, color=c, lw=0.6, alpha=0.5,
+                    label=f"u_m joint {j} (applied)")
+        ax_tau.plot(t, ds["tau_m"].sel(joint=j).values, color=c, lw=1.5,
+                    label=f"tau_m joint {j} (commanded)")
+    ax_tau.set(xlabel="t [s]", ylabel="motor torque [N m]", title="motor torques (motor side)")
+    ax_tau.legend(loc="best", fontsize="small", ncols=2)
+    ax_tau.grid(alpha=0.3)
+
+    # accelerometer
+    for a in ds["sensor_axis"].values:
+        c = _AXIS_COLORS.get(str(a))
+        ax_acc.plot(t, ds["acc_meas"].sel(sensor_axis=a).values, color=c, lw=0.6, alpha=0.45,
+                    label=f"acc_meas {a} (measured)")
+        ax_acc.plot(t, ds["acc"].sel(sensor_axis=a).values, color=c, lw=1.5, ls="--",
+                    label=f"acc {a} (true)")
+    ax_acc.set(xlabel="t [s]", ylabel="specific force [m/s^2]", title="accelerometer (sensor frame)")
+    ax_acc.legend(loc="best", fontsize="small", ncols=2)
+    ax_acc.grid(alpha=0.3)
+
+    _save(fig, out)
+    return fig
+
+
+def paths_plot(params: RobotParameters | None = None, *, out: str | os.PathLike | None = None) -> Figure:
+    """The predefined paths A-D in a 2x2 figure, like figure 4.1 of the report.
+
+    Each panel: the tcp path, its start (star), arrows in the direction of travel (clockwise)
+    and the tcp position at ``qa = 0`` (circle), on equal axes with the same limits in all
+    panels.
+
+    Parameters
+    ----------
+    params : RobotParameters, optional
+        Link lengths for the inverse kinematics and the ``qa = 0`` point; default nominal.
+    out : path, optional
+        Also save the figure there (format from the extension).
+
+    Raises
+    ------
+    InputFileError
+        ``out`` has an extension matplotlib cannot write or its directory does not exist.
+    PathError
+        A path leaves the workspace of these parameters.
+    """
+    if out is not None:
+        figure_format(out)
+    params = RobotParameters.nominal() if params is None else params
+    samples = {name: paths.predefined(name).sample(params, 1e-3) for name in paths.PREDEFINED}
+    home = kinematics.forward([0.0, 0.0], params)
+    pts = np.concatenate([s.P[0] for s in samples.values()] + [home[None]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.08 * (hi - lo).max()
+    fig = _figure(figsize=(9, 9))
+    axes = fig.subplots(2, 2).ravel()
+    fig.suptitle("Suggested paths: start at the star, clockwise; circle: tcp at qa = 0", fontsize="large")
+    for ax, (name, s) in zip(axes, samples.items()):
+        P, P_dot = s.P[0], s.P[1]
+        ax.plot(P[:, 0], P[:, 1], color="tab:blue", lw=1.5, label="tcp path")
+        pos, direction = direction_arrows(P, P_dot)
+        for p, d in zip(pos, direction):
+            ax.annotate("", xy=p + 0.012 * d, xytext=p - 0.012 * d,
+                        arrowprops=dict(arrowstyle="-|>", color="tab:blue", lw=1.5, mutation_scale=18))
+        ax.plot(P[0, 0], P[0, 1], ls="none", marker="*", ms=14, color="tab:red", label="start")
+        ax.plot(home[0], home[1], ls="none", marker="o", ms=9, mfc="none", mew=1.5, color="k",
+                label="tcp at qa = 0")
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set(xlabel="x direction [m]", ylabel="z direction [m]", title=f"Path {name}")
+        ax.grid(alpha=0.3)
+    handles = [
+        Line2D([], [], color="tab:blue", lw=1.5, label="tcp path (arrows: direction of travel)"),
+        Line2D([], [], ls="none", marker="*", ms=12, color="tab:red", label="start"),
+        Line2D([], [], ls="none", marker="o", ms=8, mfc="none", mew=1.5, color="k", label="tcp at qa = 0"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=3)
+    _save(fig, out)
+    return fig
+
+
+class _GifWriter(PillowWriter):
+    """PillowWriter that writes GIF whatever the file name (the atomic temp file ends in .part)."""
+
+    def finish(self) -> None:
+        self._frames[0].save(self.outfile, format="GIF", save_all=True, append_images=self._frames[1:],
+                             duration=int(1000 / self.fps), loop=0)
+
+
+def arm_animation(ds: xr.Dataset, *, out: str | os.PathLike, exaggerate: float = 1.0, fps: int = 25,
+                  stride: int | None = None, dpi: float = 80) -> Figure:
+    """Write an animated GIF of the arm moving through a run.
+
+    Drawn: the links base -> elbow -> tcp (solid), the motor side, i.e. the pose the motor
+    angles alone would give (``qa = qm/eta``, dashed), the trace of the drawn tcp so far and the
+    reference path (grey). See :func:`arm_pose` and :func:`frame_indices`.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A run (uses ``qa``, ``qm``, ``P_ref`` and the link lengths and gear ratios of its settings).
+    out : path
+        The ``.gif`` file, written atomically.
+    exaggerate : float
+        Factor on the joint deflection ``qa - qm/eta`` in the drawn arm, so that the
+        flexibility is visible (the deflections are of the order of a milliradian).
+    fps : int
+        Frames per second of the GIF.
+    stride : int, optional
+        Samples per frame; default real time at ``fps``, at most :data:`MAX_FRAMES` frames.
+    dpi : float
+        Resolution of the frames.
+
+    Returns
+    -------
+    Figure
+        The animation's figure, showing the last frame.
+
+    Raises
+    ------
+    InputFileError
+        ``out`` is not a ``.gif`` or its directory does not exist; ``ds`` is not a run.
+    ParameterError
+        ``exaggerate`` is negative or not finite, ``fps`` or ``stride`` not a positive integer.
+    """
+    _gif_format(out)
+    if not (isinstance(exaggerate, (int, float)) and math.isfinite(exaggerate) and exaggerate >= 0):
+        raise ParameterError(f"exaggerate = {exaggerate!r}: must be a finite number >= 0")
+    for name, v in (("fps", fps), ("stride", stride)):
+        if v is not None and not (isinstance(v, (int, np.integer)) and v > 0):
+            raise ParameterError(f"{name} = {v!r}: must be an integer > 0")
+    _require(ds, _ARM_SIGNALS, "arm_animation")
+    pose = arm_pose(ds, exaggerate=exaggerate)
+    ts = float(ds.attrs.get("ts", pose.t[1] - pose.t[0] if pose.t.size > 1 else 1e-3))
+    frames = frame_indices(pose.t.size, ts, fps=fps, stride=stride)
+    P_ref = ds["P_ref"].transpose("t", "axis").values
+
+    fig = _figure(figsize=(6.4, 5.4))
+    ax = fig.subplots()
+    extra = "" if exaggerate == 1 else f", joint deflection x{exaggerate:g}"
+    ax.set_title(f"{_title(ds)}{extra}", fontsize="medium")
+    allx = np.concatenate(([0.0], pose.elbow[:, 0], pose.tcp[:, 0], pose.tcp_motor[:, 0], P_ref[:, 0]))
+    allz = np.concatenate(([0.0], pose.elbow[:, 1], pose.tcp[:, 1], pose.tcp_motor[:, 1], P_ref[:, 1]))
+    pad = 0.1
+    ax.set_xlim(allx.min() - pad, allx.max() + pad)
+    ax.set_ylim(min(allz.min(), 0.0) - pad, allz.max() + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set(xlabel="x [m]", ylabel="z [m]")
+    ax.grid(alpha=0.3)
+    ax.plot([0.0], [0.0], ls="none", marker="^", ms=14, color="0.3", label="base")
+    ax.plot(P_ref[:, 0], P_ref[:, 1], color="0.75", lw=2, label="reference path")
+    (trace,) = ax.plot([], [], color="tab:red", lw=1, label="tcp trace")
+    (motor,) = ax.plot([], [], color="tab:green", lw=2, ls="--", label="motor side (qm/eta)")
+    (arm,) = ax.plot([], [], color="tab:blue", lw=4, marker="o", ms=7, solid_capstyle="round", label="arm")
+    clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", family="monospace")
+    ax.legend(loc="lower right", fontsize="small")
+
+    def draw(k: int) -> tuple:
+        arm.set_data([0.0, pose.elbow[k, 0], pose.tcp[k, 0]], [0.0, pose.elbow[k, 1], pose.tcp[k, 1]])
+        motor.set_data([0.0, pose.elbow_motor[k, 0], pose.tcp_motor[k, 0]],
+                       [0.0, pose.elbow_motor[k, 1], pose.tcp_motor[k, 1]])
+        trace.set_data(pose.tcp[: k + 1, 0], pose.tcp[: k + 1, 1])
+        clock.set_text(f"t = {pose.t[k]:5.2f} s")
+        return arm, motor, trace, clock
+
+    anim = FuncAnimation(fig, draw, frames=[int(k) for k in frames], init_func=lambda: draw(int(frames[0])),
+                         interval=1000 / fps, blit=False, repeat=False, cache_frame_data=False)
+    with atomic_path(out) as tmp:
+        anim.save(tmp, writer=_GifWriter(fps=fps), dpi=dpi)
+    return fig
