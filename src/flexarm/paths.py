@@ -51,6 +51,10 @@ _LAW_DERIVS = [_LAW.deriv(k) for k in range(ORDER + 1)]
 #: Hold still before and after the motion of the predefined paths [s] (SPEC section 6).
 HOLD_BEFORE, HOLD_AFTER = 0.2, 0.5
 
+#: Most samples a path may have: at 1 ms, 2000 s of motion, whose signals and intermediate
+#: arrays take about 1.3 GB; a longer path is almost surely a unit mistake in a file.
+MAX_SAMPLES = 2_000_000
+
 #: Smallest |det J| / (l1 l2) accepted on a tcp path: closer to a stretched or folded arm the
 #: inverse kinematics and its derivatives blow up.
 _MIN_MANIPULABILITY = 1e-3
@@ -208,6 +212,11 @@ class Path:
             (the message names the time and the point).
         """
         n = int(math.floor(self.duration / ts + 1e-9)) + 1
+        if n > MAX_SAMPLES:
+            raise PathError(
+                f"path {self.name}: {self.duration:g} s at Ts = {ts:g} s gives {n} samples, "
+                f"more than the {MAX_SAMPLES} accepted"
+            )
         t = np.arange(n) * ts
         jet = self._jet(t)
         if self.space == "joint":
@@ -465,7 +474,10 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
     from scipy.interpolate import make_interp_spline  # only CSV paths need it (import cost)
 
     rest = [(k, 0.0) for k in range(1, ORDER + 1)]
-    spline = make_interp_spline(t, arr[:, 1:], k=2 * ORDER + 1, bc_type=(rest, rest))
+    try:
+        spline = make_interp_spline(t, arr[:, 1:], k=2 * ORDER + 1, bc_type=(rest, rest))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise PathError(f"{what}: the points cannot be interpolated ({exc})") from None
     first = (float(arr[0, 1]), float(arr[0, 2]))
     segs: list[object] = [_Hold(first, float(t[0]))] if t[0] > 0 else []
     segs.append(_Spline(spline, float(t[-1] - t[0]), float(t[0])))

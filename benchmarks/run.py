@@ -1,0 +1,224 @@
+"""flexarm benchmarks: speed and memory, measured side by side in one process.
+
+Run from the project root (after `pip install -e .`):
+
+    python benchmarks/run.py            # everything, writes benchmarks/RESULTS.md
+    python benchmarks/run.py --quick    # fewer repetitions, no 1000-run batch
+
+Figures are ratios of timings taken in the same process on the same machine, so that a shared,
+noisy machine moves them less than absolute times. Not part of the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+import flexarm
+from flexarm import _kernel, dynamics, kinematics, paths, simulation
+from flexarm.controller import Pid
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "RESULTS.md"
+
+
+def best_of(fn, repeat: int) -> tuple[float, float]:
+    """(minimum, median) wall time of ``fn()`` over ``repeat`` calls [s]."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), statistics.median(times)
+
+
+def kernel_call(sc: flexarm.Scenario):
+    """The compiled closed loop alone, on prepared inputs."""
+    prep = simulation.prepare(sc)
+    p = _kernel.pack_robot(prep.robot, sc.controller)
+    e = _kernel.pack_effects(sc.torque_ripple, sc.resolver_ripple, sc.motor_chirp, sc.tcp_force, sc.path.duration)
+    n_sub = simulation.substeps(sc.ts)
+    return lambda: _kernel.closed_loop(p, e, prep.ff.qm_ref, prep.ff.tau_ffw, prep.qm_noise, prep.x0, sc.ts, n_sub)
+
+
+def solve_ivp_loop(sc: flexarm.Scenario, t_max: float | None = None) -> float:
+    """What a Python user would write: NumPy right-hand side, solve_ivp between samples.
+
+    Same model, same controller and effects (ripple inside the right-hand side), tolerances
+    set for micrometre accuracy (rtol 1e-8, atol 1e-10). Returns the wall time [s].
+    """
+    prep = simulation.prepare(sc)
+    robot, ts = prep.robot, sc.ts
+    eta = np.asarray(robot.eta)
+    n = prep.sample.t.size if t_max is None else int(t_max / ts) + 1
+    pid = Pid(sc.controller)
+
+    def f(t, x, tau):
+        u = tau + sc.torque_ripple.torque(eta * x[2:4], tau)
+        return np.concatenate((x[4:], dynamics.forward_dynamics(x[:4], x[4:], u, robot)))
+
+    t0 = time.perf_counter()
+    x = prep.x0.copy()
+    P = np.empty((n, 2))
+    for k in range(n):
+        qm = eta * x[2:4]
+        meas = qm + sc.resolver_ripple.error(qm) + prep.qm_noise[k]
+        tau = pid.step(prep.ff.qm_ref[k], meas, prep.ff.tau_ffw[k])
+        P[k] = kinematics.forward(x[:2], robot)
+        if k + 1 < n:
+            x = solve_ivp(f, (k * ts, (k + 1) * ts), x, rtol=1e-8, atol=1e-10, args=(tau,)).y[:, -1]
+    return time.perf_counter() - t0
+
+
+def long_path(seconds: float) -> paths.Path:
+    """A back-and-forth tcp path of the given length: 0.6 s sides of square A, 0.2 s holds."""
+    n_sides = max(1, round((seconds - 0.4) / 0.6))
+    corners = [(1.25, 0.70), (1.25, 1.00), (1.45, 1.00), (1.45, 0.70)]
+    pts = [corners[i % 4] for i in range(n_sides + 1)]
+    return paths.cartesian_path(pts, [0.6] * n_sides, hold=(0.2, 0.2), name=f"{seconds:g}s")
+
+
+def second_run_wall(repeat: int) -> float:
+    """Median wall time of `flexarm run --scenario sim1 --path A` after a first run [s]."""
+    exe = shutil.which("flexarm") or str(Path(sys.executable).with_name("flexarm"))
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [exe, "run", "--scenario", "sim1", "--path", "A", "--out", os.path.join(tmp, "r.nc")]
+        subprocess.run(cmd, check=True, capture_output=True)
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def batch_rates(runs: int) -> dict[str, float]:
+    from flexarm.batch import Study, batch
+
+    study = Study("sim2", ("A",), runs=runs, seed=1)
+    out: dict[str, float] = {}
+    for sched in ("serial", "local"):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            batch(study, Path(tmp) / "study", scheduler=sched, progress=False)
+            out[sched] = runs / (time.perf_counter() - t0)
+    return out
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numba
+
+    return (f"{os.cpu_count()} cores ({cpu}), {platform.system()} {platform.machine()}, "
+            f"Python {platform.python_version()}, NumPy {np.__version__}, numba {numba.__version__}, "
+            f"flexarm {flexarm.__version__}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions; skip the 1000-run batch")
+    ap.add_argument("--batch-runs", type=int, default=1000, help="runs of the batch benchmark")
+    args = ap.parse_args()
+    rep = 5 if args.quick else 20
+    lines: list[str] = []
+
+    def say(text: str = "") -> None:
+        print(text, flush=True)
+        lines.append(text)
+
+    sc = flexarm.scenario("sim1", "A")
+    flexarm.simulate(sc)  # compile / load the cache
+    kern = kernel_call(sc)
+    kern()
+    sim_min, sim_med = best_of(lambda: flexarm.simulate(sc), rep)
+    ker_min, ker_med = best_of(kern, rep)
+    ivp_t = solve_ivp_loop(sc, t_max=None if not args.quick else 0.5)
+    ivp_full = ivp_t if not args.quick else ivp_t * sc.path.duration / 0.5
+    motion = sc.path.duration
+
+    say("# flexarm benchmarks")
+    say()
+    say(f"Machine: {machine()}.")
+    say(f"Date: {time.strftime('%Y-%m-%d')}. Command: `python benchmarks/run.py{' --quick' if args.quick else ''}`.")
+    say()
+    say(f"## Closed loop, sim1 on path A ({motion:g} s of motion, {sc.path.duration / sc.ts + 1:.0f} samples, "
+        f"{simulation.substeps(sc.ts)} RK4 sub-steps per sample)")
+    say()
+    say("| what | time (min / median of %d) | per second of motion |" % rep)
+    say("|---|---|---|")
+    say(f"| `simulate(sim1, A)` warm, end to end | {sim_min * 1e3:.1f} / {sim_med * 1e3:.1f} ms | {sim_min / motion * 1e3:.1f} ms |")
+    say(f"| compiled closed-loop kernel alone | {ker_min * 1e3:.1f} / {ker_med * 1e3:.1f} ms | {ker_min / motion * 1e3:.1f} ms |")
+    say(f"| NumPy RHS + `solve_ivp` (RK45, rtol 1e-8) between samples{' (0.5 s, scaled)' if args.quick else ''} | {ivp_full:.2f} s | {ivp_full / motion:.2f} s |")
+    say()
+    say(f"- simulate / kernel: **{sim_min / ker_min:.2f}x** (target <= 2x)")
+    say(f"- solve_ivp / simulate: **{ivp_full / sim_min:.0f}x** (target >= 100x)")
+    say()
+
+    say("## Cost against length of motion (sim1, back-and-forth tcp path)")
+    say()
+    say("| motion | samples | simulate (min) | per second of motion |")
+    say("|---|---|---|---|")
+    per_s = []
+    for seconds in (1.0, 10.0, 100.0):
+        sc_l = flexarm.scenario("sim1", long_path(seconds))
+        t_min, _ = best_of(lambda: flexarm.simulate(sc_l), 3 if seconds < 100 else 2)
+        per_s.append(t_min / sc_l.path.duration)
+        say(f"| {sc_l.path.duration:g} s | {int(sc_l.path.duration / sc_l.ts) + 1} | {t_min * 1e3:.1f} ms | {per_s[-1] * 1e3:.2f} ms |")
+    say()
+    say(f"- cost per second of motion, 100 s vs 10 s: {per_s[2] / per_s[1]:.2f} (1.0 = linear)")
+    sc100 = flexarm.scenario("sim1", long_path(100.0))
+    tracemalloc.start()
+    flexarm.simulate(sc100)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    say(f"- peak memory allocated during a 100 s run (tracemalloc): **{peak / 2**20:.0f} MB** (target < 300 MB)")
+    say()
+
+    wall = second_run_wall(3 if args.quick else 5)
+    say("## Command line")
+    say()
+    say(f"- second `flexarm run --scenario sim1 --path A --out r.nc`, wall time including interpreter start "
+        f"(median): **{wall:.2f} s** (target < 2 s)")
+    say()
+
+    if not args.quick:
+        say(f"## Batch: {args.batch_runs} runs of sim2 on path A")
+        say()
+        rates = batch_rates(args.batch_runs)
+        single = 1.0 / sim_min
+        cores = os.cpu_count() or 1
+        say("| scheduler | runs/s | share of cores x single-run speed |")
+        say("|---|---|---|")
+        say(f"| single run, warm `simulate` | {single:.1f} | |")
+        for name, rate in rates.items():
+            say(f"| {name} | {rate:.1f} | {rate / (cores * single) * 100:.0f} % |")
+        say()
+        say(f"The local cluster has {cores} worker processes; the figure includes its start-up "
+            "(target: local within 70 % of cores x single-run speed).")
+        say()
+
+    RESULTS.write_text("\n".join(lines) + "\n")
+    print(f"-> {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
