@@ -172,7 +172,12 @@ def test_offset_along_link_adds_centripetal_term():
 
 
 @SETTINGS
-@given(trajectories, st.floats(0.0, 2.0), st.floats(-0.2, 0.2), st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05)))
+@given(
+    trajectories,
+    st.floats(0.0, 2.0),
+    st.floats(-0.2, 0.2),
+    st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05)),
+)
 def test_dphi_rotates_the_reading(traj, t0, dphi, r):
     qa, qd, qdd = traj(t0), traj.rate(t0), traj.accel(t0)
     aligned = specific_force(qa, qd, qdd, P0, Mounting(r=r))

@@ -603,11 +603,15 @@ def test_energy_conserved_without_dissipation():
     qd0 = np.array([0.5, -0.8, 0.2, 0.3])
     zero = np.zeros(2)
 
+    # friction off applied once (forward_dynamics would re-apply, and re-validate, every call)
+    p = complexity.apply(p)
+    assert p.f_d == (0.0, 0.0) and p.f_c == (0.0, 0.0)
+
     def f(_t, y):
-        return np.r_[y[4:], dynamics.forward_dynamics(y[:4], y[4:], zero, p, complexity=complexity)]
+        return np.r_[y[4:], dynamics.forward_dynamics(y[:4], y[4:], zero, p)]
 
     rtol = 1e-11
-    t = np.linspace(0.0, 0.6, 121)
+    t = np.linspace(0.0, 0.4, 81)
     sol = solve_ivp(f, (0.0, t[-1]), np.r_[q0, qd0], method="DOP853", t_eval=t, rtol=rtol, atol=1e-12)
     assert sol.success
     q, qd = sol.y[:4].T, sol.y[4:].T

@@ -236,7 +236,11 @@ def test_sin_cos_of_polynomial_by_cauchy_integral(p, t0, order):
 
 
 @SETTINGS
-@given(st.lists(coef, min_size=2, max_size=5).map(Polynomial), st.lists(coef, min_size=2, max_size=5).map(Polynomial), st.floats(-1.0, 1.0))
+@given(
+    st.lists(coef, min_size=2, max_size=5).map(Polynomial),
+    st.lists(coef, min_size=2, max_size=5).map(Polynomial),
+    st.floats(-1.0, 1.0),
+)
 def test_compositions_by_cauchy_integral(p, q, t0):
     order = 6
     jp, jq = poly_jet([p], t0, order), poly_jet([q], t0, order)
@@ -315,7 +319,8 @@ def test_arm_torque_on_jets_without_gravity_and_batched():
     jet = Jet.from_derivatives(derivs)
     tau = dynamics.arm_torque(jet, jet.diff(), jet.diff().diff(), p)
     assert tau.shape == (5, 2) and tau.order == 4
-    np.testing.assert_allclose(tau.value, dynamics.arm_torque(derivs[0], derivs[1], derivs[2], p), rtol=1e-13, atol=1e-10)
+    plain = dynamics.arm_torque(derivs[0], derivs[1], derivs[2], p)
+    np.testing.assert_allclose(tau.value, plain, rtol=1e-13, atol=1e-10)
     # at rest without gravity the torque is zero, and so are all its derivatives if nothing moves
     still = Jet.from_derivatives(np.concatenate((derivs[:1], np.zeros((6, 5, 2)))))
     zero = dynamics.arm_torque(still, still.diff(), still.diff().diff(), p)
@@ -323,7 +328,7 @@ def test_arm_torque_on_jets_without_gravity_and_batched():
 
 
 def test_derivative_scaling_convention():
-    # c_k = f^(k) / k!: for exp-like growth check with t^5
+    # c_k = f^(k) / k!: t^5 at 0 has c_5 = 1 and fifth derivative 5!
     jet = poly_jet([Polynomial([0, 0, 0, 0, 0, 1.0])], 0.0, 5)
     np.testing.assert_allclose(jet.c[0], [0, 0, 0, 0, 0, 1.0], atol=0)
     np.testing.assert_allclose(jet.derivatives()[:, 0], [0, 0, 0, 0, 0, factorial(5)], atol=0)

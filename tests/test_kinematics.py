@@ -272,11 +272,6 @@ def test_batch_shapes():
     assert "(5, 5)" in str(info.value)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="src bug: kinematics.inverse formats a multi-dimensional sample index with repr of "
-    "numpy integers: '(sample (np.int64(1), np.int64(2)))'",
-)
 def test_unreachable_sample_in_2d_batch_names_the_index_readably():
     P = np.full((3, 4, 2), 1.3)
     P[1, 2] = (5.0, 5.0)

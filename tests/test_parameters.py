@@ -201,11 +201,6 @@ def test_wrong_types_in_file_are_refused(tmp_path, text):
     assert str(path) in str(info.value)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=KeyError,
-    reason="src bug: parameters._coerce indexes a 2-key dict with [0] and leaks a KeyError",
-)
 def test_inline_table_for_pair_is_refused(tmp_path):
     # A TOML inline table with two keys has len 2, passes the pair check, then value[0] fails.
     path = _write(tmp_path, "[robot]\nm = {a = 70.0, b = 120.0}\n")

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .effects import MODEL_ERROR_FIELDS
+from .effects import MODEL_ERROR_FIELDS, ModelError
 from .errors import FlexarmError, StudyError
 from .io import atomic_path
 
@@ -72,6 +72,9 @@ class Study:
         Parameter overrides as read from a TOML file (``{"robot": {...}, "controller": {...}}``).
     ts : float or None
         Sample period override [s].
+    model_error : dict or None
+        Ranges of the relative model errors (``{"k_low": 0.2, ...}``, fields of
+        :class:`~flexarm.effects.ModelError`) replacing the scenario's own.
     """
 
     scenario: str
@@ -81,6 +84,7 @@ class Study:
     keep_signals: bool = False
     params: dict[str, Any] | None = None
     ts: float | None = None
+    model_error: dict[str, float] | None = None
 
     def __post_init__(self) -> None:
         from .scenarios import scenario
@@ -109,6 +113,15 @@ class Study:
             out.update(robot=robot, controller=controller)
         if self.ts is not None:
             out["ts"] = self.ts
+        if self.model_error is not None:
+            try:
+                out["model_error"] = ModelError(**self.model_error)
+            except TypeError:
+                unknown = sorted(set(self.model_error) - set(MODEL_ERROR_FIELDS))
+                raise StudyError(
+                    f"model_error: unknown parameter(s) {', '.join(unknown)}; "
+                    f"accepted: {', '.join(MODEL_ERROR_FIELDS)}"
+                ) from None
         return out
 
     def scenario_for(self, run: int):  # noqa: ANN201
@@ -153,8 +166,17 @@ def run_one(study: Study, run: int) -> tuple[dict[str, Any], bytes | None]:
         record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         return record, None
     record.update(summary(ds), status="ok", error="")
-    data = ds.to_netcdf(engine="scipy") if study.keep_signals else None
-    return record, data
+    return record, _netcdf_bytes(ds) if study.keep_signals else None
+
+
+def _netcdf_bytes(ds) -> bytes:  # noqa: ANN001
+    """The dataset as NetCDF-4 bytes (built on a worker, written by the client)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "run.nc"
+        ds.to_netcdf(f, engine="netcdf4")
+        return f.read_bytes()
 
 
 class _Directory:

@@ -36,6 +36,19 @@ def _count(text: str) -> int:
     return value
 
 
+def _ranges(text: str) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in filter(None, text.split(",")):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r} is not NAME=NUMBER (e.g. k_low=0.2)") from None
+    return out
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -94,7 +107,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         load_parameters(args.params)  # validates the file (clear errors before any run)
         params = tomllib.loads(args.params.read_text("utf-8"))
     study = Study(args.scenario, tuple(p for p in args.path.split(",") if p), args.runs,
-                  seed=args.seed, keep_signals=args.keep_signals, params=params, ts=args.ts)
+                  seed=args.seed, keep_signals=args.keep_signals, params=params, ts=args.ts,
+                  model_error=args.model_error)
     command = shlex.join(["flexarm", *sys.argv[1:]])
     summary = batch(study, args.out, scheduler=args.scheduler, workers=args.workers, command=command)
     rows = read_summary(summary)
@@ -182,6 +196,10 @@ def _parser() -> argparse.ArgumentParser:
                           "processes) or the address of a running Dask scheduler, e.g. tcp://host:8786")
     bat.add_argument("--workers", type=_count, metavar="K",
                      help="worker processes of the local cluster (default: the machine's cores)")
+    bat.add_argument("--model-error", type=_ranges, metavar="NAME=RANGE[,...]",
+                     help="ranges of the relative model errors drawn per run, replacing the scenario's "
+                          "(e.g. k_low=0.2,k_high=0.2,f_c=0.5; names: d, k_low, k_high, psi, f_d, f_c, "
+                          "mu_k, beta, alpha, m)")
     bat.add_argument("--keep-signals", action="store_true", help="also keep each run's signals as DIR/runs/<run>.nc")
     bat.set_defaults(func=_cmd_batch)
 

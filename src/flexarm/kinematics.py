@@ -135,7 +135,7 @@ def inverse(
     tol = _EDGE_TOLERANCE * outer
     bad = ~np.isfinite(lp) | (lp > outer + tol) | (lp < inner - tol) | (lp == 0.0)
     if np.any(bad):
-        index = np.unravel_index(np.argmax(bad), bad.shape) if bad.ndim else ()
+        index = tuple(int(i) for i in np.unravel_index(np.argmax(bad), bad.shape)) if bad.ndim else ()
         px, pz = P[index]
         where = f" (sample {index[0] if len(index) == 1 else index})" if index else ""
         raise WorkspaceError(

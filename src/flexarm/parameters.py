@@ -157,7 +157,7 @@ def _coerce(where: str, name: str, value: Any, per_joint: bool) -> float | Pair:
 
     if not per_joint:
         return number(value, f"{where}.{name}")
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
         raise ParameterError(
             f"{where}.{name} = {value!r}: must be a pair [joint 1, joint 2] of numbers"
         )
