@@ -220,10 +220,17 @@ def linear_step(sys_, du, t):
 
 
 @pytest.mark.parametrize(
-    "friction, du",
-    [("viscous", (0.05, 0.0)), ("viscous", (0.0, 0.05)), ("full", (0.01, -0.01))],
+    "friction, du, rtol",
+    [
+        ("viscous", (0.05, 0.0), 0.02),
+        ("viscous", (0.0, 0.05), 0.02),
+        # The misfit is the model's curvature (mostly joint 1's cubic spring, inside psi at this
+        # pose): ten times smaller a step, ten times smaller a relative error.
+        ("viscous", (0.005, 0.0), 0.002),
+        ("full", (0.01, -0.01), 0.02),
+    ],
 )
-def test_step_matches_nonlinear_model(friction, du):
+def test_step_matches_nonlinear_model(friction, du, rtol):
     du = np.array(du)
     params = P_VISCOUS if friction == "viscous" else P0
     x0, u0, y0 = equilibrium(P0)
@@ -240,7 +247,7 @@ def test_step_matches_nonlinear_model(friction, du):
         amplitude = np.abs(y[:, k]).max()
         assert amplitude > 0.0, name
         err = np.abs(y_lin[:, k] - y[:, k]).max()
-        assert err < 0.02 * amplitude, (name, err, amplitude)
+        assert err < rtol * amplitude, (name, err, amplitude)
     # python-control's own simulation of the same system agrees with the exact one.
     resp = control.forced_response(sys_, t, np.outer(du, np.ones_like(t)))
     np.testing.assert_allclose(resp.outputs.T, y_lin, rtol=1e-6, atol=1e-9 * np.abs(y_lin).max())
