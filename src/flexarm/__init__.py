@@ -10,12 +10,8 @@ measure (SPEC section 10). Importing flexarm compiles nothing; the simulation ke
 first use and is cached on disk.
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("flexarm")
-except PackageNotFoundError:  # pragma: no cover (running from a source tree)
-    __version__ = "0+unknown"
+#: The package version (also recorded in every output).
+__version__ = "0.1.0"
 
 from . import accelerometer, dynamics, effects, errors, kinematics, paths  # noqa: E402
 from .accelerometer import Mounting  # noqa: E402
@@ -26,10 +22,15 @@ from .parameters import ControllerParameters, RobotParameters  # noqa: E402
 from .paths import Path, PathLimits  # noqa: E402
 from .scenarios import Scenario, scenario  # noqa: E402
 from .simulation import simulate  # noqa: E402
+from . import estimators  # noqa: E402
+from .estimators import score  # noqa: E402
+from . import accessor  # noqa: E402, F401 (registers the ds.flexarm accessor; no matplotlib)
 
 __all__ = [
     "__version__",
     "simulate",
+    "score",
+    "estimators",
     "linearize",
     "scenario",
     "Scenario",

@@ -10,8 +10,8 @@ tested and reused on their own.
 - :func:`arm_animation`: an animated GIF of the arm, the motor-side pose and the tcp trace.
 
 Figures are :class:`~matplotlib.figure.Figure` objects, not pyplot state, so this works headless
-and never opens a window. This module is the only one that imports matplotlib; the core of
-flexarm imports it lazily (``flexarm.cli``, the ``ds.flexarm.plot()`` accessor), so
+and never opens a window. The core of flexarm never imports matplotlib: this module is imported
+only when a figure is asked for (``flexarm.cli``, the ``ds.flexarm.plot()`` accessor), so
 ``import flexarm`` stays light. Every file is written atomically (:func:`flexarm.io.atomic_path`).
 """
 
@@ -46,6 +46,7 @@ __all__ = [
     "frame_indices",
     "robot_parameters",
     "figure_format",
+    "animation_format",
     "FIGURE_FORMATS",
     "MAX_FRAMES",
 ]
@@ -83,10 +84,20 @@ def figure_format(out: str | os.PathLike) -> str:
     return FIGURE_FORMATS[ext]
 
 
-def _gif_format(out: str | os.PathLike) -> None:
+def animation_format(out: str | os.PathLike) -> str:
+    """The format of an animation file: ``"gif"``, the only one written.
+
+    Raises
+    ------
+    InputFileError
+        The extension is not ``.gif``.
+    """
     ext = Path(out).suffix.lower()
     if ext != ".gif":
-        raise InputFileError(f"{out}: an animation is written as GIF; the extension must be .gif, got {ext or '(none)'!r}")
+        raise InputFileError(
+            f"{out}: an animation is written as GIF; the extension must be .gif, got {ext or '(none)'!r}"
+        )
+    return "gif"
 
 
 def _require(ds: xr.Dataset, names: tuple[str, ...], what: str) -> None:
@@ -229,6 +240,12 @@ def _save(fig: Figure, out: str | os.PathLike | None, dpi: float = 120) -> None:
         fig.savefig(tmp, format=fmt, dpi=dpi)
 
 
+def _headroom(ax: object, fraction: float = 0.3) -> None:
+    """Extend the y range upwards so a legend at the top does not cover the curves."""
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + fraction * (hi - lo))
+
+
 def _title(ds: xr.Dataset) -> str:
     a = ds.attrs
     return f"flexarm run: scenario {a.get('scenario', '?')}, path {a.get('path', '?')}, seed {a.get('seed', '?')}"
@@ -291,7 +308,8 @@ def run_plot(ds: xr.Dataset, *, out: str | os.PathLike | None = None) -> Figure:
         ax_tau.plot(t, ds["tau_m"].sel(joint=j).values, color=c, lw=1.5,
                     label=f"tau_m joint {j} (commanded)")
     ax_tau.set(xlabel="t [s]", ylabel="motor torque [N m]", title="motor torques (motor side)")
-    ax_tau.legend(loc="best", fontsize="small", ncols=2)
+    _headroom(ax_tau)
+    ax_tau.legend(loc="upper center", fontsize="small", ncols=2)
     ax_tau.grid(alpha=0.3)
 
     # accelerometer
@@ -302,7 +320,8 @@ def run_plot(ds: xr.Dataset, *, out: str | os.PathLike | None = None) -> Figure:
         ax_acc.plot(t, ds["acc"].sel(sensor_axis=a).values, color=c, lw=1.5, ls="--",
                     label=f"acc {a} (true)")
     ax_acc.set(xlabel="t [s]", ylabel="specific force [m/s^2]", title="accelerometer (sensor frame)")
-    ax_acc.legend(loc="best", fontsize="small", ncols=2)
+    _headroom(ax_acc)
+    ax_acc.legend(loc="upper center", fontsize="small", ncols=2)
     ax_acc.grid(alpha=0.3)
 
     _save(fig, out)
@@ -338,7 +357,7 @@ def paths_plot(params: RobotParameters | None = None, *, out: str | os.PathLike 
     pts = np.concatenate([s.P[0] for s in samples.values()] + [home[None]])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.08 * (hi - lo).max()
-    fig = _figure(figsize=(9, 9))
+    fig = _figure(figsize=(7.5, 9.5))
     axes = fig.subplots(2, 2).ravel()
     fig.suptitle("Suggested paths: start at the star, clockwise; circle: tcp at qa = 0", fontsize="large")
     for ax, (name, s) in zip(axes, samples.items()):
@@ -410,7 +429,7 @@ def arm_animation(ds: xr.Dataset, *, out: str | os.PathLike, exaggerate: float =
     ParameterError
         ``exaggerate`` is negative or not finite, ``fps`` or ``stride`` not a positive integer.
     """
-    _gif_format(out)
+    animation_format(out)
     if not (isinstance(exaggerate, (int, float)) and math.isfinite(exaggerate) and exaggerate >= 0):
         raise ParameterError(f"exaggerate = {exaggerate!r}: must be a finite number >= 0")
     for name, v in (("fps", fps), ("stride", stride)):
@@ -421,26 +440,52 @@ def arm_animation(ds: xr.Dataset, *, out: str | os.PathLike, exaggerate: float =
     ts = float(ds.attrs.get("ts", pose.t[1] - pose.t[0] if pose.t.size > 1 else 1e-3))
     frames = frame_indices(pose.t.size, ts, fps=fps, stride=stride)
     P_ref = ds["P_ref"].transpose("t", "axis").values
-
-    fig = _figure(figsize=(6.4, 5.4))
-    ax = fig.subplots()
-    extra = "" if exaggerate == 1 else f", joint deflection x{exaggerate:g}"
-    ax.set_title(f"{_title(ds)}{extra}", fontsize="medium")
     allx = np.concatenate(([0.0], pose.elbow[:, 0], pose.tcp[:, 0], pose.tcp_motor[:, 0], P_ref[:, 0]))
     allz = np.concatenate(([0.0], pose.elbow[:, 1], pose.tcp[:, 1], pose.tcp_motor[:, 1], P_ref[:, 1]))
     pad = 0.1
-    ax.set_xlim(allx.min() - pad, allx.max() + pad)
-    ax.set_ylim(min(allz.min(), 0.0) - pad, allz.max() + pad)
+    xlim = (allx.min() - pad, allx.max() + pad)
+    zlim = (min(allz.min(), 0.0) - pad, allz.max() + pad)
+    # the axes' box follows the data's aspect ratio (equal axes), plus room for title and labels
+    aspect = (zlim[1] - zlim[0]) / (xlim[1] - xlim[0])
+    size = (6.4, float(np.clip(5.5 * aspect + 1.0, 3.0, 9.0)))
+    styles = {
+        "tcp trace": dict(color="tab:red", lw=1),
+        "motor side (qm/eta)": dict(color="tab:green", lw=2, ls="--"),
+        "arm": dict(color="tab:blue", lw=4, marker="o", ms=7, solid_capstyle="round"),
+    }
+
+    # Static layer (axes, ticks, labels, legend, reference path), rendered once: drawing the
+    # text of a whole figure for every frame would take most of the time.
+    static = _figure(figsize=size, dpi=dpi)
+    ax = static.subplots()
+    extra = "" if exaggerate == 1 else f", joint deflection x{exaggerate:g}"
+    ax.set_title(f"{_title(ds)}{extra}", fontsize="medium")
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*zlim)
     ax.set_aspect("equal", adjustable="box")
     ax.set(xlabel="x [m]", ylabel="z [m]")
     ax.grid(alpha=0.3)
     ax.plot([0.0], [0.0], ls="none", marker="^", ms=14, color="0.3", label="base")
     ax.plot(P_ref[:, 0], P_ref[:, 1], color="0.75", lw=2, label="reference path")
-    (trace,) = ax.plot([], [], color="tab:red", lw=1, label="tcp trace")
-    (motor,) = ax.plot([], [], color="tab:green", lw=2, ls="--", label="motor side (qm/eta)")
-    (arm,) = ax.plot([], [], color="tab:blue", lw=4, marker="o", ms=7, solid_capstyle="round", label="arm")
-    clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", family="monospace")
+    for label, style in styles.items():
+        ax.plot([], [], label=label, **style)
     ax.legend(loc="lower right", fontsize="small")
+    static.canvas.draw()
+    background = np.asarray(static.canvas.buffer_rgba()).copy()
+    box = ax.get_position()  # after the equal aspect was applied
+
+    # Moving layer: the background image and a bare axes on top of the static one.
+    fig = Figure(figsize=size, dpi=dpi)
+    FigureCanvasAgg(fig)
+    fig.figimage(background, 0, 0, origin="upper", zorder=-1)  # under the axes
+    over = fig.add_axes(box)
+    over.set_xlim(*xlim)
+    over.set_ylim(*zlim)
+    over.set_axis_off()
+    (trace,) = over.plot([], [], label="tcp trace", **styles["tcp trace"])
+    (motor,) = over.plot([], [], label="motor side (qm/eta)", **styles["motor side (qm/eta)"])
+    (arm,) = over.plot([], [], label="arm", **styles["arm"])
+    clock = over.text(0.02, 0.97, "", transform=over.transAxes, va="top", family="monospace")
 
     def draw(k: int) -> tuple:
         arm.set_data([0.0, pose.elbow[k, 0], pose.tcp[k, 0]], [0.0, pose.elbow[k, 1], pose.tcp[k, 1]])
