@@ -79,6 +79,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .metrics import summary
 
     format_for(args.out, args.format)  # refuse a bad destination before computing
+    if args.plot is not None:
+        from .plotting import figure_format
+
+        figure_format(args.plot)
     sc = _scenario_from_args(args)
     ds = simulate(sc)
     write_dataset(ds, args.out, args.format)
@@ -148,6 +152,78 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .io import read_dataset
+    from .plotting import figure_format, run_plot
+
+    figure_format(args.out)  # refuse a bad destination before reading
+    run_plot(read_dataset(args.run), out=args.out)
+    print(f"plot -> {args.out}")
+    return 0
+
+
+def _cmd_paths(args: argparse.Namespace) -> int:
+    from . import paths
+    from .parameters import RobotParameters, load_parameters
+
+    robot = load_parameters(args.params)[RobotParameters] if args.params is not None else None
+    if args.plot is not None:
+        from .plotting import figure_format, paths_plot
+
+        figure_format(args.plot)
+    for name in paths.PREDEFINED:
+        path = paths.predefined(name)
+        s = path.sample(robot or RobotParameters.nominal(), 0.01)
+        x, z = s.P[0, 0]
+        peak = max(abs(complex(*v)) for v in s.P[1])
+        print(f"  {name}  {path.duration:4.2f} s  start ({x:.2f}, {z:.2f}) m  peak speed {peak:.2f} m/s  "
+              f"{path.description}")
+    if args.plot is not None:
+        paths_plot(robot, out=args.plot)
+        print(f"plot -> {args.plot}")
+    return 0
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from .io import read_dataset
+    from .plotting import animation_format, arm_animation
+
+    animation_format(args.out)  # refuse a bad destination before reading
+    arm_animation(read_dataset(args.run), out=args.out, exaggerate=args.exaggerate, fps=args.fps,
+                  stride=args.stride)
+    print(f"animation -> {args.out}")
+    return 0
+
+
+def _cmd_score(args: argparse.Namespace) -> int:
+    import time
+
+    from .errors import InputFileError
+    from .estimators import format_table, score, write_csv
+
+    def names(text: str) -> list[str]:
+        return [part.strip() for part in text.split(",") if part.strip()]
+
+    for dest in (args.out, args.plot):  # refuse a bad destination before computing
+        if dest is not None and not (dest.parent if str(dest.parent) else Path(".")).is_dir():
+            raise InputFileError(f"{dest}: cannot write, directory {dest.parent} does not exist")
+    start = time.perf_counter()
+    rows = score(names(args.estimators), names(args.scenarios), names(args.paths), seed=args.seed)
+    elapsed = time.perf_counter() - start
+    print(format_table(rows))
+    pairs = len({(r["scenario"], r["path"]) for r in rows})
+    print(f"{pairs} scenario-path pair(s), seed {args.seed}, scored in {elapsed:.2f} s")
+    if args.out is not None:
+        write_csv(rows, args.out)
+        print(f"table -> {args.out}")
+    if args.plot is not None:
+        from .scoring_plot import score_plot
+
+        score_plot(rows, out=args.plot)
+        print(f"plot -> {args.plot}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -207,6 +283,50 @@ def _parser() -> argparse.ArgumentParser:
                           description="Print the parameter set (nominal or --params) and the registered scenarios.")
     info.add_argument("--params", type=Path, metavar="FILE.toml", help="a user's parameter file to show")
     info.set_defaults(func=_cmd_info)
+
+    plot = sub.add_parser("plot", help="draw the overview figure of a run file",
+                          description="Draw a run's tcp path, tcp error, motor torques and accelerometer signals.")
+    plot.add_argument("run", type=Path, metavar="RUN.nc", help="a run written by 'flexarm run --out RUN.nc'")
+    plot.add_argument("--out", required=True, type=Path, metavar="FILE.png",
+                      help="figure file; the format follows the extension (.png, .pdf, .svg, ...)")
+    plot.set_defaults(func=_cmd_plot)
+
+    pth = sub.add_parser("paths", help="list the predefined paths A-D, optionally draw them",
+                         description="List the predefined tcp paths A-D; with --plot draw them like the report's figure 4.1.")
+    pth.add_argument("--plot", type=Path, metavar="FILE.png",
+                     help="draw the four paths into this figure file (.png, .pdf, .svg, ...)")
+    pth.add_argument("--params", type=Path, metavar="FILE.toml",
+                     help="TOML file whose [robot] link lengths replace the nominal ones")
+    pth.set_defaults(func=_cmd_paths)
+
+    ani = sub.add_parser("animate", help="write an animated GIF of the arm moving through a run",
+                         description="Animate a run: the arm, its motor side (qm/eta, dashed) and the tcp trace.")
+    ani.add_argument("run", type=Path, metavar="RUN.nc", help="a run written by 'flexarm run --out RUN.nc'")
+    ani.add_argument("--out", required=True, type=Path, metavar="FILE.gif", help="the animated GIF to write")
+    ani.add_argument("--exaggerate", type=_positive_float, default=1.0, metavar="X",
+                     help="multiply the joint deflection qa - qm/eta in the drawn arm by X, "
+                          "so the flexibility is visible (default 1: true scale; try 50)")
+    ani.add_argument("--fps", type=_count, default=25, metavar="N", help="frames per second (default 25)")
+    ani.add_argument("--stride", type=_count, metavar="N",
+                     help="samples per frame (default: real time at --fps, at most 150 frames)")
+    ani.set_defaults(func=_cmd_animate)
+
+    sco = sub.add_parser("score", help="score tool-position estimators against the simulated truth",
+                         description="Simulate each scenario on each path, run each estimator on what the "
+                                     "controller knows and print the tcp error (RMSE and max, mm) of its "
+                                     "estimate against the true tcp position.")
+    sco.add_argument("--estimators", default="motor,motor-deflection,ekf", metavar="NAME[,...]",
+                     help="comma-separated estimators: motor, motor-deflection, ekf, or module:callable "
+                          "(a user's function f(EstimatorInput) -> Estimate; default: the three built-ins)")
+    sco.add_argument("--scenarios", default="sim1,sim2,sim3,sim4", metavar="NAME[,...]",
+                     help="comma-separated scenarios (default sim1,sim2,sim3,sim4)")
+    sco.add_argument("--paths", default="A,B,C,D", metavar="PATH[,...]",
+                     help="comma-separated paths: A-D or CSV files (default A,B,C,D)")
+    sco.add_argument("--seed", type=_seed, default=0, metavar="N", help="seed of every run (default 0)")
+    sco.add_argument("--out", type=Path, metavar="TABLE.csv",
+                     help="also write the table as CSV: estimator,scenario,path,rmse_mm,max_mm")
+    sco.add_argument("--plot", type=Path, metavar="FILE.png", help="also draw the RMSE bar chart")
+    sco.set_defaults(func=_cmd_score)
     return parser
 
 
