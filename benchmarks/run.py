@@ -216,6 +216,28 @@ def main() -> None:
             "(target: local within 70 % of cores x single-run speed).")
         say()
 
+    from flexarm.estimators import format_table, score
+
+    score(scenarios=("sim1",), paths=("A",))  # compile / load the EKF
+    t0 = time.perf_counter()
+    rows = score()
+    t_score = time.perf_counter() - t0
+    say("## Estimators: tcp error of each method on sim1-sim4 x A-D (seed 0)")
+    say()
+    say(f"Scoring all 16 scenario-path pairs (16 simulations, 48 estimates) took **{t_score:.2f} s**.")
+    say()
+    say("```")
+    say(format_table(rows))
+    say("```")
+    say()
+    ratio = {}
+    for r in rows:
+        if r["scenario"] == "sim1":
+            ratio.setdefault(r["path"], {})[r["estimator"]] = r["rmse_mm"]
+    say("sim1, ekf RMSE / motor-deflection RMSE: " + ", ".join(
+        f"{p} {v['ekf'] / v['motor-deflection']:.2f}" for p, v in ratio.items()) + " (target <= 0.5 on every path)")
+    say()
+
     RESULTS.write_text("\n".join(lines) + "\n")
     print(f"-> {RESULTS}")
 

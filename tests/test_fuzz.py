@@ -91,16 +91,13 @@ option_value = st.one_of(
 def test_cli_run_options(tmp_path, capsys, scenario, path, seed, ts):
     out = tmp_path / "r.nc"
     argv = ["run", "--scenario", scenario, "--path", path, "--seed", seed, "--ts", ts, "--out", str(out)]
-    try:
-        status = cli.main(argv)
-    except SystemExit as exc:  # argparse refusing an option value
-        status = exc.code
+    status = cli.main(argv)
     err = capsys.readouterr().err
     assert status in (0, 1, 2)
     assert "Traceback" not in err
     if status != 0:
         assert not out.exists()
-        assert 1 <= len(err.strip().splitlines()) <= 6  # argparse adds its usage lines
+        assert len(err.strip().splitlines()) == 1
 
 
 @FUZZ

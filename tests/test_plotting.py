@@ -322,8 +322,7 @@ def test_cli_bad_output_exits_2_without_a_file(run_file, tmp_path, capsys, argv)
 
 
 @pytest.mark.parametrize("option", [["--exaggerate", "-2"], ["--fps", "0"], ["--stride", "x"]])
-def test_cli_animate_rejects_bad_options(run_file, tmp_path, option):
-    with pytest.raises(SystemExit) as exc:
-        main(["animate", str(run_file), "--out", str(tmp_path / "a.gif"), *option])
-    assert exc.value.code == 2
+def test_cli_animate_rejects_bad_options(run_file, tmp_path, option, capsys):
+    assert main(["animate", str(run_file), "--out", str(tmp_path / "a.gif"), *option]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
     assert list(tmp_path.iterdir()) == []

@@ -133,9 +133,21 @@ def applied_torque(qm: float, tau_m: float, t: float, i: int, e: np.ndarray) -> 
     return u
 
 
+@njit(cache=True, inline="always")
+def force_active(t: float, e: np.ndarray) -> bool:
+    """Whether the tcp force acts at time t (TcpForce.force)."""
+    return e[FORCE_ON] != 0.0 and e[T_ON] <= t < e[T_OFF]
+
+
 @njit(cache=True)
-def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, p: np.ndarray, e: np.ndarray, out: np.ndarray) -> None:
-    """x' for the state x = (q, q') under held commanded torques tau_m at time t."""
+def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, force: bool, p: np.ndarray, e: np.ndarray,
+        out: np.ndarray) -> None:
+    """x' for the state x = (q, q') under held commanded torques tau_m at time t.
+
+    ``force`` says whether the tcp force acts; the integrator decides it once per step, from
+    the step's midpoint, and splits steps at the switching times, so that no RK4 stage sees a
+    force that is switched within its step.
+    """
     qa1, qa2 = x[0], x[1]
     w1, w2, w3, w4 = x[4], x[5], x[6], x[7]
     s2, c2 = math.sin(qa2), math.cos(qa2)
@@ -150,7 +162,7 @@ def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, p: np.ndarray, e: np.ndarray
     dd1, dd2 = p[D, 0] * (w1 - w3), p[D, 1] * (w2 - w4)
     r1 = b * (2.0 * w1 * w2 + w2 * w2) * c2 + p[ARM + 2, 0] * s1 + p[ARM + 1, 1] * c12 - ts1 - dd1
     r2 = -b * w1 * w1 * c2 + p[ARM + 1, 1] * c12 - ts2 - dd2
-    if e[FORCE_ON] != 0.0 and t >= e[T_ON] and t < e[T_OFF]:
+    if force:
         l1, l2 = p[L, 0], p[L, 1]
         fx, fz = e[FX], e[FZ]
         # Q_ext = J^T F
@@ -171,25 +183,39 @@ def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, p: np.ndarray, e: np.ndarray
 
 
 @njit(cache=True)
+def rk4_step(x: np.ndarray, tau_m: np.ndarray, t: float, h: float, p: np.ndarray, e: np.ndarray,
+             k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray, xs: np.ndarray) -> None:
+    """One classical RK4 step of length h from time t, x advanced in place."""
+    force = force_active(t + 0.5 * h, e)
+    rhs(x, tau_m, t, force, p, e, k1)
+    for j in range(8):
+        xs[j] = x[j] + 0.5 * h * k1[j]
+    rhs(xs, tau_m, t + 0.5 * h, force, p, e, k2)
+    for j in range(8):
+        xs[j] = x[j] + 0.5 * h * k2[j]
+    rhs(xs, tau_m, t + 0.5 * h, force, p, e, k3)
+    for j in range(8):
+        xs[j] = x[j] + h * k3[j]
+    rhs(xs, tau_m, t + h, force, p, e, k4)
+    for j in range(8):
+        x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@njit(cache=True)
 def rk4_interval(x: np.ndarray, tau_m: np.ndarray, t0: float, ts: float, n_sub: int,
                  p: np.ndarray, e: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray,
                  k4: np.ndarray, xs: np.ndarray) -> None:
-    """Advance x in place over one sample period with n_sub classical RK4 steps."""
+    """Advance x in place over one sample period with n_sub RK4 steps (split at force switches)."""
     h = ts / n_sub
     for s in range(n_sub):
         t = t0 + s * h
-        rhs(x, tau_m, t, p, e, k1)
-        for j in range(8):
-            xs[j] = x[j] + 0.5 * h * k1[j]
-        rhs(xs, tau_m, t + 0.5 * h, p, e, k2)
-        for j in range(8):
-            xs[j] = x[j] + 0.5 * h * k2[j]
-        rhs(xs, tau_m, t + 0.5 * h, p, e, k3)
-        for j in range(8):
-            xs[j] = x[j] + h * k3[j]
-        rhs(xs, tau_m, t + h, p, e, k4)
-        for j in range(8):
-            x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        t_end = t + h
+        if e[FORCE_ON] != 0.0:
+            for switch in (e[T_ON], e[T_OFF]):
+                if t < switch < t_end:
+                    rk4_step(x, tau_m, t, switch - t, p, e, k1, k2, k3, k4, xs)
+                    t = switch
+        rk4_step(x, tau_m, t, t_end - t, p, e, k1, k2, k3, k4, xs)
 
 
 @njit(cache=True)
@@ -241,7 +267,7 @@ def closed_loop(p: np.ndarray, e: np.ndarray, qm_ref: np.ndarray, tau_ffw: np.nd
             out[4, k, i] = meas
             out[5, k, i] = tau_m[i]
             out[6, k, i] = applied_torque(qm, tau_m[i], t, i, e)
-        rhs(x, tau_m, t, p, e, xd)
+        rhs(x, tau_m, t, force_active(t, e), p, e, xd)
         for i in range(2):
             out[0, k, i] = x[i]
             out[1, k, i] = x[4 + i]
@@ -254,7 +280,7 @@ def closed_loop(p: np.ndarray, e: np.ndarray, qm_ref: np.ndarray, tau_ffw: np.nd
 @njit(cache=True)
 def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.ndarray,
                    ts: float, n_sub: int):  # noqa: ANN201
-    """Integrate the feed-forward's deflection ODE ``d dq' = -tau_arm - tau_s(dq)`` per joint.
+    """Integrate the feed-forward's deflection ODE ``d dq' = -tau_arm - tau_s(dq)`` per damped joint.
 
     ``tau_arm`` between samples is the cubic Hermite interpolant of its values and rates at the
     samples (exact to O(h^4)); each sample period takes ``n_sub`` RK4 steps.
@@ -267,8 +293,12 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
     dq = np.empty((n, 2))
     dq_dot = np.empty((n, 2))
     h = ts / n_sub
+    dq[:] = 0.0
+    dq_dot[:] = 0.0
     for i in range(2):
         d = p[D, i]
+        if d <= 0.0:  # undamped: the algebraic inverse applies (feedforward.py)
+            continue
         y = dq0[i]
         dq[0, i] = y
         dq_dot[0, i] = (-tau[0, i] - spring(y, p, i)) / d

@@ -75,14 +75,16 @@ def _scenario_from_args(args: argparse.Namespace):  # noqa: ANN202
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from . import simulate
-    from .io import format_for, write_dataset
+    from .io import check_destination, format_for, write_dataset
     from .metrics import summary
 
     format_for(args.out, args.format)  # refuse a bad destination before computing
+    check_destination(args.out)
     if args.plot is not None:
         from .plotting import figure_format
 
         figure_format(args.plot)
+        check_destination(args.plot)
     sc = _scenario_from_args(args)
     ds = simulate(sc)
     write_dataset(ds, args.out, args.format)
@@ -198,15 +200,15 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 def _cmd_score(args: argparse.Namespace) -> int:
     import time
 
-    from .errors import InputFileError
     from .estimators import format_table, score, write_csv
+    from .io import check_destination
 
     def names(text: str) -> list[str]:
         return [part.strip() for part in text.split(",") if part.strip()]
 
     for dest in (args.out, args.plot):  # refuse a bad destination before computing
-        if dest is not None and not (dest.parent if str(dest.parent) else Path(".")).is_dir():
-            raise InputFileError(f"{dest}: cannot write, directory {dest.parent} does not exist")
+        if dest is not None:
+            check_destination(dest)
     start = time.perf_counter()
     rows = score(names(args.estimators), names(args.scenarios), names(args.paths), seed=args.seed)
     elapsed = time.perf_counter() - start
@@ -227,7 +229,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="flexarm",
         description="Simulator of a 2-DOF flexible-joint industrial manipulator with a tool accelerometer.",
     )
@@ -330,10 +332,20 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (with a pointer to --help), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``flexarm`` command; returns the exit status."""
     parser = _parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or an option refused by the parser
+        return int(exc.code or 0)
     try:
         return args.func(args)
     except FlexarmError as exc:

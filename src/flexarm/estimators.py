@@ -425,7 +425,7 @@ _FD_RATE = 1e-6
 def _specific_force(x: np.ndarray, u: np.ndarray, p: np.ndarray, e: np.ndarray, g: float,
                     xd: np.ndarray, out: np.ndarray) -> None:
     """Nominal accelerometer (at the tcp, aligned with link 2) at state x: SPEC 4 with r = 0."""
-    _kernel.rhs(x, u, 0.0, p, e, xd)
+    _kernel.rhs(x, u, 0.0, False, p, e, xd)
     qa1, w1, w2, a1, a2 = x[0], x[4], x[5], xd[4], xd[5]
     q12 = qa1 + x[1]
     l1, l2 = p[_kernel.L, 0], p[_kernel.L, 1]
@@ -614,11 +614,11 @@ def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.nda
             break
         # -- prediction to t_{k+1} --
         # A = df/dx: rows 0-3 are (0 I); rows 4-7 by forward differences.
-        _kernel.rhs(x, u, 0.0, p, e, fa)
+        _kernel.rhs(x, u, 0.0, False, p, e, fa)
         for j in range(8):
             xp[:] = x
             xp[j] += steps[j]
-            _kernel.rhs(xp, u, 0.0, p, e, fb)
+            _kernel.rhs(xp, u, 0.0, False, p, e, fb)
             for i in range(4):
                 A[i, j] = 1.0 if j == i + 4 else 0.0
                 A[4 + i, j] = (fb[4 + i] - fa[4 + i]) / steps[j]

@@ -79,11 +79,9 @@ def feedforward(sample: PathSample, params: RobotParameters, ts: float) -> FeedF
         dq0 = dynamics.tau_s_inverse(-tau[0], params)
         k_max = max(params.k_high[i] / params.d[i] for i in range(2) if damped[i])
         n_sub = max(1, math.ceil(ts * k_max / _ODE_STEP_PER_TIME_CONSTANT))
-        d_arr = np.where(damped, params.d, 1.0)
-        p[_kernel.D] = d_arr
         y, y_d = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, n_sub)
         slope = dynamics.spring_stiffness(y, params)
-        y_dd = (-tau_d - slope * y_d) / d_arr
+        y_dd = (-tau_d - slope * y_d) / np.where(damped, params.d, 1.0)
         for i in np.flatnonzero(damped):
             dq[0][:, i], dq[1][:, i], dq[2][:, i] = y[:, i], y_d[:, i], y_dd[:, i]
     if not damped.all():

@@ -19,13 +19,32 @@ import xarray as xr
 
 from .errors import InputFileError
 
-__all__ = ["FORMATS", "write_dataset", "read_dataset", "atomic_path", "format_for"]
+__all__ = ["FORMATS", "write_dataset", "read_dataset", "atomic_path", "check_destination", "format_for"]
 
 Format = Literal["nc", "mat", "csv"]
 #: Output formats by file extension.
 FORMATS: dict[str, Format] = {".nc": "nc", ".mat": "mat", ".csv": "csv"}
 #: Dataset attributes recorded in every format.
 METADATA = ("scenario", "scenario_version", "path", "seed", "ts", "flexarm_version", "settings")
+
+
+def check_destination(target: str | os.PathLike) -> Path:
+    """Refuse, before any work, an output whose directory is missing or not writable.
+
+    Raises
+    ------
+    InputFileError
+        Naming the file and what is wrong with its directory.
+    """
+    target = Path(target)
+    directory = target.parent
+    if not directory.is_dir():
+        raise InputFileError(f"{target}: cannot write, directory {directory} does not exist")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise InputFileError(f"{target}: cannot write, directory {directory} is not writable")
+    if target.is_dir():
+        raise InputFileError(f"{target}: is a directory, not an output file")
+    return target
 
 
 @contextlib.contextmanager
@@ -37,12 +56,9 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     InputFileError
         The destination directory does not exist or is not writable.
     """
-    target = Path(target)
-    directory = target.parent if str(target.parent) else Path(".")
-    if not directory.is_dir():
-        raise InputFileError(f"{target}: cannot write, directory {directory} does not exist")
+    target = check_destination(target)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=directory)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     except OSError as exc:
         raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
     os.close(fd)

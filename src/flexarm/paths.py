@@ -25,7 +25,7 @@ from numpy.polynomial import Polynomial
 
 from . import kinematics
 from ._jet import Jet
-from .errors import InputFileError, PathError, WorkspaceError
+from .errors import InputFileError, PathError
 from .parameters import RobotParameters
 
 __all__ = [
@@ -243,17 +243,18 @@ class Path:
 
     def _inverse(self, P: Jet, t: np.ndarray, params: RobotParameters) -> Jet:
         """Arm-angle jet of a tcp jet: closed-form IK, then order by order ``J qa_k = P_k - ...``."""
-        try:
-            qa0 = kinematics.inverse(P.value, params, self.elbow)
-        except WorkspaceError as exc:
-            bad = np.flatnonzero(
-                ~_in_annulus(P.value, params)
-            )[0]
+        reachable = _in_annulus(P.value, params)
+        if not reachable.all():
+            bad = int(np.argmin(reachable))
+            x, z = P.value[bad]
+            inner, outer = kinematics.reach(params)
             raise PathError(
-                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point "
-                f"({P.value[bad, 0]:.4f}, {P.value[bad, 1]:.4f}) m is outside the workspace "
-                f"({exc})"
-            ) from None
+                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point ({x:.4f}, {z:.4f}) m is "
+                f"out of reach: its distance {np.hypot(x, z):.4f} m from the base is outside "
+                f"[{inner:.4g}, {outer:.4g}] m"
+            )
+        qa0 = kinematics.inverse(P.value, params, self.elbow)
+        qa0 = np.unwrap(qa0, axis=0)  # continuous in time (atan2 wraps at +-pi)
         J = kinematics.jacobian(qa0, params)
         l1, l2 = params.l
         manip = np.abs(np.linalg.det(J)) / (l1 * l2)
@@ -473,7 +474,7 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
         )
     from scipy.interpolate import make_interp_spline  # only CSV paths need it (import cost)
 
-    rest = [(k, 0.0) for k in range(1, ORDER + 1)]
+    rest = [(k, np.zeros(2)) for k in range(1, ORDER + 1)]
     try:
         spline = make_interp_spline(t, arr[:, 1:], k=2 * ORDER + 1, bc_type=(rest, rest))
     except (ValueError, np.linalg.LinAlgError) as exc:

@@ -179,10 +179,21 @@ def _closed_loop_reference(prep: Prepared) -> np.ndarray:
             u = u + sc.motor_chirp.torque(t, t_end)
         return u
 
-    def xdot(x: np.ndarray, tau_m: np.ndarray, t: float) -> np.ndarray:
-        force = sc.tcp_force.force(t) if sc.tcp_force is not None else None
+    def xdot(x: np.ndarray, tau_m: np.ndarray, t: float, t_force: float) -> np.ndarray:
+        # The tcp force is taken at t_force: a step's midpoint, as in the kernel.
+        force = sc.tcp_force.force(t_force) if sc.tcp_force is not None else None
         qdd = dynamics.forward_dynamics(x[:4], x[4:], applied(x, tau_m, t), robot, tcp_force=force)
         return np.concatenate((x[4:], qdd))
+
+    def rk4(x: np.ndarray, tau_m: np.ndarray, t: float, h: float) -> np.ndarray:
+        tm = t + 0.5 * h
+        k1 = xdot(x, tau_m, t, tm)
+        k2 = xdot(x + 0.5 * h * k1, tau_m, tm, tm)
+        k3 = xdot(x + 0.5 * h * k2, tau_m, tm, tm)
+        k4 = xdot(x + h * k3, tau_m, t + h, tm)
+        return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    switches = (sc.tcp_force.t_on, sc.tcp_force.t_off) if sc.tcp_force is not None else ()
 
     x = prep.x0.copy()
     h = ts / n_sub
@@ -199,15 +210,15 @@ def _closed_loop_reference(prep: Prepared) -> np.ndarray:
             qm_meas = qm_meas + sc.resolver_ripple.error(qm)
         tau_m = pid.step(prep.ff.qm_ref[k], qm_meas, prep.ff.tau_ffw[k])
         out[3:, k] = qm, qm_meas, tau_m, applied(x, tau_m, t)
-        out[:3, k] = x[:2], x[4:6], xdot(x, tau_m, t)[4:6]
+        out[:3, k] = x[:2], x[4:6], xdot(x, tau_m, t, t)[4:6]
         if k + 1 < n:
             for s in range(n_sub):
-                ti = t + s * h
-                k1 = xdot(x, tau_m, ti)
-                k2 = xdot(x + 0.5 * h * k1, tau_m, ti + 0.5 * h)
-                k3 = xdot(x + 0.5 * h * k2, tau_m, ti + 0.5 * h)
-                k4 = xdot(x + h * k3, tau_m, ti + h)
-                x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                ti, t_next = t + s * h, t + s * h + h
+                for switch in switches:  # split the step where the tcp force switches
+                    if ti < switch < t_next:
+                        x = rk4(x, tau_m, ti, switch - ti)
+                        ti = switch
+                x = rk4(x, tau_m, ti, t_next - ti)
     return out
 
 

@@ -1,0 +1,386 @@
+"""The closed-loop simulation (SPEC sections 5, 8 and 10).
+
+Independent references: a closed loop written here from the public model functions with the
+robot integrated by scipy's DOP853 at tight tolerances, an open-loop replay of recorded torques,
+the sensor and effect formulas applied to the recorded motion, the PID law recomputed from the
+recorded signals, and statistics of the noise.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import xarray as xr
+from scipy.integrate import solve_ivp
+
+from flexarm import accelerometer, dynamics, effects, kinematics, metrics, paths, simulate, simulation
+from flexarm.controller import Pid
+from flexarm.errors import SimulationError
+from flexarm.parameters import ControllerParameters, RobotParameters
+from flexarm.scenarios import CALIBRATION_ERROR, scenario
+
+P0 = RobotParameters.nominal()
+TS = 1e-3
+SEED = 1
+#: A short path that moves both joints fast (peak tcp speed ~1.8 m/s): 700 samples.
+SHORT = paths.cartesian_path([(1.25, 0.70), (1.45, 1.00)], [0.4], hold=(0.05, 0.15), name="short")
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[str, xr.Dataset]:
+    return {name: simulate(scenario(name, "A", seed=SEED)) for name in ("sim1", "sim2", "sim3", "sim4", "ideal")}
+
+
+def tcp_err(ds) -> np.ndarray:
+    return metrics.tcp_error(ds).values
+
+
+# -- a tight-tolerance closed loop written from the public functions ---------------------------------
+
+
+def tight_closed_loop(sc, rtol: float = 1e-12, atol: float = 1e-14) -> dict[str, np.ndarray]:
+    """The sampled closed loop with the robot integrated by DOP853 per sample interval.
+
+    Same controller (flexarm.controller.Pid), same measurement (noise streams of
+    simulation.prepare, resolver ripple), same continuous effects (torque ripple with the
+    current motor angle, chirp, tcp force), but the integration is scipy's; an interval is
+    split where the tcp force switches, so the integrator never steps over a discontinuity.
+    """
+    prep = simulation.prepare(sc)
+    robot, ts = prep.robot, sc.ts
+    eta = np.asarray(robot.eta)
+    n = prep.sample.t.size
+    t_end = sc.path.duration
+    pid = Pid(sc.controller)
+    force = sc.tcp_force
+
+    def rhs(t, x, tau_m, f_tcp):
+        u = tau_m
+        if sc.torque_ripple is not None:
+            u = u + sc.torque_ripple.torque(eta * x[2:4], tau_m)
+        if sc.motor_chirp is not None:
+            u = u + sc.motor_chirp.torque(t, t_end)
+        qdd = dynamics.forward_dynamics(x[:4], x[4:], u, robot, tcp_force=f_tcp)
+        return np.concatenate((x[4:], qdd))
+
+    x = prep.x0.copy()
+    out = {k: np.empty((n, 2)) for k in ("qa", "qm", "tau_m")}
+    for k in range(n):
+        t = k * ts
+        qm = eta * x[2:4]
+        meas = qm + prep.qm_noise[k]
+        if sc.resolver_ripple is not None:
+            meas = meas + sc.resolver_ripple.error(qm)
+        tau_m = pid.step(prep.ff.qm_ref[k], meas, prep.ff.tau_ffw[k])
+        out["qa"][k], out["qm"][k], out["tau_m"][k] = x[:2], qm, tau_m
+        if k + 1 == n:
+            break
+        cuts = [t, t + ts]
+        if force is not None:
+            cuts[1:1] = [c for c in (force.t_on, force.t_off) if t < c < t + ts]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            f_tcp = force.force(0.5 * (a + b)) if force is not None else None
+            sol = solve_ivp(rhs, (a, b), x, method="DOP853", rtol=rtol, atol=atol, args=(tau_m, f_tcp))
+            assert sol.success, sol.message
+            x = sol.y[:, -1]
+    out["P"] = kinematics.forward(out["qa"], robot)
+    return out
+
+
+@pytest.mark.slow
+def test_integration_accuracy_sim1():
+    """SPEC 8: the tcp trajectory is within 1 um of a tight-tolerance solution (sim1)."""
+    sc = scenario("sim1", SHORT, seed=SEED)
+    ref = tight_closed_loop(sc)
+    ds = simulate(sc)
+    err = np.hypot(*(ds["P"].values - ref["P"]).T)
+    assert err.max() < 1e-6
+    np.testing.assert_allclose(ds["tau_m"].values, ref["tau_m"], rtol=0, atol=1e-5)  # Kd/Ts = 500
+    # the run is not trivial: it moves, and the ripple acts
+    assert np.hypot(*(ds["P"].values[-1] - ds["P"].values[0])) > 0.3
+    assert np.abs(ds["u_m"] - ds["tau_m"]).max() > 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("t_on, t_off", [(0.2, 0.4), (0.20031, 0.40047)], ids=["on-grid", "off-grid"])
+def test_integration_accuracy_tcp_force(t_on, t_off):
+    """SPEC 8 with a tcp force switching on and off, on and between samples, against the tight solution."""
+    sc = scenario("sim1", SHORT, seed=SEED, tcp_force=effects.TcpForce(t_on=t_on, t_off=t_off))
+    ref = tight_closed_loop(sc)
+    err = np.hypot(*(simulate(sc)["P"].values - ref["P"]).T)
+    assert err.max() < 1e-6
+
+
+@pytest.mark.slow
+def test_open_loop_replay(runs):
+    """The recorded u_m of the ideal run, replayed open loop, reproduces the tcp within 1 um.
+
+    The robot is unstable in open loop while it moves: the Stribeck friction has a negative slope
+    at low motor speed, so a replay amplifies every small difference (here the round-off of two
+    different integrators) exponentially. On path A the growth stays small (~0.1 um); on path D
+    the same replay differs by ~7 um, from round-off, not integration error. So this check runs
+    on path A only; the closed-loop comparison above is the accuracy test proper.
+    """
+    ds = runs["ideal"]
+    sc = scenario("ideal", "A", seed=SEED)
+    prep = simulation.prepare(sc)
+    robot = prep.robot
+    # the recorded initial state is the static equilibrium at the path start
+    q0, um0 = dynamics.static_equilibrium(prep.sample.qa[0, 0], robot)
+    np.testing.assert_array_equal(prep.x0[:4], q0)
+    np.testing.assert_array_equal(prep.x0[4:], 0.0)
+    np.testing.assert_allclose(dynamics.forward_dynamics(q0, np.zeros(4), um0, robot), 0.0, atol=1e-9)
+    np.testing.assert_array_equal(ds["qa"].values[0], prep.sample.qa[0, 0])
+    np.testing.assert_allclose(ds["qm"].values[0], np.asarray(robot.eta) * q0[2:], rtol=1e-15)
+
+    u = ds["u_m"].values
+
+    def rhs(t, x, um):
+        return np.concatenate((x[4:], dynamics.forward_dynamics(x[:4], x[4:], um, robot)))
+
+    x = prep.x0.copy()
+    qa = np.empty_like(u)
+    for k in range(u.shape[0]):
+        qa[k] = x[:2]
+        if k + 1 < u.shape[0]:
+            sol = solve_ivp(rhs, (k * TS, (k + 1) * TS), x, method="DOP853", rtol=1e-12, atol=1e-14,
+                            args=(u[k],))
+            x = sol.y[:, -1]
+    err = np.hypot(*(kinematics.forward(qa, robot) - ds["P"].values).T)
+    assert err.max() < 1e-6
+
+
+# -- the two engines -----------------------------------------------------------------------------------
+
+
+def test_engines_agree_with_every_effect():
+    """Compiled kernel and NumPy reference loop agree to round-off with every effect on."""
+    p = paths.cartesian_path([(1.30, 0.80), (1.35, 0.84)], [0.15], hold=(0.05, 0.05), name="tiny")
+    sc = scenario("sim2", p, seed=5, motor_chirp=effects.MotorChirp(),
+                  tcp_force=effects.TcpForce(t_on=0.08, t_off=0.1705), drift=(0.1, -0.2))
+    assert sc.torque_ripple and sc.resolver_ripple and sc.noise and sc.model_error and sc.mounting
+    a = simulate(sc)
+    b = simulate(sc, engine="reference")
+    assert a.sizes["t"] == 251
+    for name in a.data_vars:
+        x, y = a[name].values, b[name].values
+        scale = max(1.0, np.abs(x).max())
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * scale, err_msg=name)
+    assert a.attrs == b.attrs
+    # the effects are on: force and chirp change the motion, ripple the torque
+    assert np.abs(a["u_m"] - a["tau_m"]).max() > 0.1
+
+
+def test_unknown_engine():
+    with pytest.raises(ValueError, match="engine"):
+        simulate(scenario("ideal", SHORT), engine="fast")
+
+
+# -- SPEC 7 and 10: the ideal machinery check -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ideal_runs() -> dict[str, xr.Dataset]:
+    return {name: simulate(scenario("ideal", name)) for name in "ABCD"}
+
+
+@pytest.mark.parametrize("name", "ABCD")
+def test_ideal_tracks(name, ideal_runs):
+    ds = ideal_runs[name]
+    s = metrics.summary(ds)
+    assert s["tcp_err_max"] < 2e-4
+    # ideal: the applied torque is the commanded one, exactly
+    np.testing.assert_array_equal(ds["u_m"].values, ds["tau_m"].values)
+    np.testing.assert_array_equal(ds["acc_meas"].values, ds["acc"].values)
+    np.testing.assert_array_equal(ds["qm_meas"].values, ds["qm"].values)
+    # motor torques within about 25 N m (SPEC section 9)
+    assert max(s["tau_m_peak_1"], s["tau_m_peak_2"]) < 26.0
+
+
+def test_elbow_down_path_tracks():
+    """An elbow-down path through qa2 = pi (the IK must be continuous in time) runs and tracks."""
+    p = paths.cartesian_path([(1.30, 0.80), (1.40, 0.95)], [0.5], hold=(0.1, 0.1), elbow="down")
+    ds = simulate(scenario("ideal", p))
+    assert np.all(np.cos(ds["qa"].values[:, 1]) < 0)
+    assert tcp_err(ds).max() < 2e-4
+
+
+def test_ideal_starts_on_reference(runs):
+    ds = runs["ideal"]
+    np.testing.assert_allclose(ds["P"].values[0], ds["P_ref"].values[0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ds["qm"].values[0], ds["qm_ref"].values[0], rtol=0, atol=1e-12)
+    # at rest the accelerometer sees gravity only
+    phi = ds["qa"].values[0].sum()
+    np.testing.assert_allclose(ds["acc"].values[0], (-9.81 * np.sin(phi), 9.81 * np.cos(phi)), atol=1e-9)
+
+
+# -- recorded signals against their definitions ----------------------------------------------------------
+
+
+def test_pid_recomputed_from_recorded_signals(runs):
+    for name in ("sim1", "sim2"):
+        ds = runs[name]
+        pid = Pid(ControllerParameters.nominal())
+        tau = np.array([pid.step(r, m, f) for r, m, f in
+                        zip(ds["qm_ref"].values, ds["qm_meas"].values, ds["tau_ffw"].values)])
+        np.testing.assert_allclose(tau, ds["tau_m"].values, rtol=1e-12, atol=1e-11)
+
+
+def test_applied_torque_is_commanded_plus_ripple(runs):
+    ds = runs["sim1"]
+    qm, tau = ds["qm"].values, ds["tau_m"].values
+    np.testing.assert_allclose(ds["u_m"].values, tau + effects.TorqueRipple().torque(qm, tau), rtol=0, atol=1e-12)
+    # with the chirp, the chirp adds at the sample instants
+    sc = scenario("sim1", SHORT, motor_chirp=effects.MotorChirp())
+    d = simulate(sc)
+    qm, tau, t = d["qm"].values, d["tau_m"].values, d["t"].values
+    expected = tau + effects.TorqueRipple().torque(qm, tau) + effects.MotorChirp().torque(t, SHORT.duration)
+    np.testing.assert_allclose(d["u_m"].values, expected, rtol=0, atol=1e-12)
+
+
+def test_reference_signals_match_feedforward(runs):
+    ds = runs["sim1"]
+    prep = simulation.prepare(scenario("sim1", "A", seed=SEED))
+    np.testing.assert_array_equal(ds["qm_ref"].values, prep.ff.qm_ref)
+    np.testing.assert_array_equal(ds["tau_ffw"].values, prep.ff.tau_ffw)
+    np.testing.assert_array_equal(ds["qa_ref"].values, prep.sample.qa[0])
+    np.testing.assert_array_equal(ds["P_ref"].values, prep.sample.P[0])
+    np.testing.assert_allclose(ds["P"].values, kinematics.forward(ds["qa"].values, P0), rtol=0, atol=1e-15)
+
+
+def test_acc_is_specific_force(runs):
+    for name in ("sim1", "sim2", "ideal"):
+        ds = runs[name]
+        acc = accelerometer.specific_force(ds["qa"].values, ds["qa_dot"].values, ds["qa_ddot"].values, P0)
+        np.testing.assert_allclose(ds["acc"].values, acc, rtol=0, atol=1e-12)
+
+
+def _assert_white_noise(e: np.ndarray, sigma: float) -> None:
+    n = e.shape[0]
+    assert np.all(np.abs(e.mean(axis=0)) < 5 * sigma / np.sqrt(n))
+    assert np.all(np.abs(e.std(axis=0) / sigma - 1) < 5 / np.sqrt(2 * n))
+    # white: lag-1 autocorrelation ~ 0
+    for j in range(e.shape[1]):
+        x = e[:, j] - e[:, j].mean()
+        assert abs(np.dot(x[1:], x[:-1]) / np.dot(x, x)) < 5 / np.sqrt(n)
+
+
+def test_acc_noise_sim1(runs):
+    ds = runs["sim1"]
+    _assert_white_noise(ds["acc_meas"].values - ds["acc"].values, 0.02)
+
+
+@pytest.mark.parametrize("name, drift", [("sim3", 0.1), ("sim4", 0.2)])
+def test_acc_drift_and_calibration(runs, name, drift):
+    ds = runs[name]
+    qa, qd, qdd = ds["qa"].values, ds["qa_dot"].values, ds["qa_ddot"].values
+    true_mount = accelerometer.specific_force(qa, qd, qdd, P0, CALIBRATION_ERROR)
+    residual = ds["acc_meas"].values - true_mount - drift
+    _assert_white_noise(residual, 0.02)
+    # the mean offset is the drift plus the calibration error's effect (2 deg of gravity: ~0.34)
+    offset = (ds["acc_meas"] - ds["acc"]).values.mean(axis=0)
+    expected = drift + (true_mount - ds["acc"].values).mean(axis=0)
+    np.testing.assert_allclose(offset, expected, atol=5 * 0.02 / np.sqrt(qa.shape[0]))
+    assert abs(offset[0] - drift) > 0.2  # the calibration error shows
+    # the accelerometer noise is the same stream as in sim1 (one generator per effect)
+    sim1 = runs["sim1"]
+    np.testing.assert_allclose(residual, sim1["acc_meas"].values - sim1["acc"].values, rtol=0, atol=1e-12)
+
+
+def test_sim4_minus_sim3_is_the_drift(runs):
+    diff = runs["sim4"]["acc_meas"].values - runs["sim3"]["acc_meas"].values
+    np.testing.assert_allclose(diff, 0.1, rtol=0, atol=1e-12)
+
+
+def test_motor_angle_noise_sim1(runs):
+    ds = runs["sim1"]
+    qm = ds["qm"].values
+    noise = ds["qm_meas"].values - qm - effects.ResolverRipple().error(qm)
+    _assert_white_noise(noise, 5e-5)
+    prep = simulation.prepare(scenario("sim1", "A", seed=SEED))
+    np.testing.assert_allclose(noise, prep.qm_noise, rtol=0, atol=1e-12)
+
+
+def test_true_motion_independent_of_accelerometer(runs):
+    """sim1, sim3, sim4 share the control, hence the true motion, bit for bit (SPEC 10)."""
+    for name in ("sim3", "sim4"):
+        for var in ("P", "qa", "qa_dot", "qa_ddot", "qm", "qm_meas", "tau_m", "u_m", "acc"):
+            np.testing.assert_array_equal(runs[name][var].values, runs["sim1"][var].values, err_msg=var)
+    diff = np.hypot(*(runs["sim2"]["P"].values - runs["sim1"]["P"].values).T)
+    assert diff.max() > 1e-4
+
+
+def test_model_errors_degrade_tracking(runs):
+    assert tcp_err(runs["sim2"]).max() > 3 * tcp_err(runs["sim1"]).max()
+    assert tcp_err(runs["sim1"]).max() < 2e-4
+
+
+def test_tcp_force(runs):
+    base = runs["sim1"]
+    force = effects.TcpForce()
+    ds = simulate(scenario("sim1", "A", seed=SEED, tcp_force=force))
+    t = ds["t"].values
+    on = (t >= force.t_on) & (t <= force.t_off)
+    e_on, e_off = tcp_err(ds), tcp_err(base)
+    assert e_on[on].max() > 10 * e_off[on].max()
+    assert e_on[on].max() > 1e-3  # 200 N downwards: millimetres
+    # nothing changes before it acts
+    np.testing.assert_array_equal(ds["P"].values[t < force.t_on], base["P"].values[t < force.t_on])
+    # it pushes down
+    k = int(np.argmax(e_on))
+    assert ds["P"].values[k, 1] < ds["P_ref"].values[k, 1]
+    # and it is released: the error decays again after t_off
+    assert e_on[t > force.t_off + 0.8].max() < 0.2 * e_on[on].max()
+    # tcp_force=None is the default, bit for bit
+    assert simulate(scenario("sim1", "A", seed=SEED, tcp_force=None)).identical(base)
+
+
+def test_same_seed_same_dataset(runs):
+    again = simulate(scenario("sim2", "A", seed=SEED))
+    assert again.identical(runs["sim2"])
+
+
+def test_different_seed_different_noise(runs):
+    other = simulate(scenario("sim1", "A", seed=SEED + 1))
+    base = runs["sim1"]
+    n1 = base["qm_meas"].values - base["qm"].values
+    n2 = other["qm_meas"].values - other["qm"].values
+    assert np.abs(n1 - n2).max() > 1e-5
+    assert np.abs(other["acc_meas"].values - other["acc"].values - (base["acc_meas"].values - base["acc"].values)).max() > 1e-2
+    # the references do not depend on the seed
+    np.testing.assert_array_equal(other["qm_ref"].values, base["qm_ref"].values)
+    np.testing.assert_array_equal(other["tau_ffw"].values, base["tau_ffw"].values)
+
+
+def test_qa_ddot_is_derivative_of_qa_dot(runs):
+    for name in ("ideal", "sim1"):
+        ds = runs[name]
+        v, a = ds["qa_dot"].values, ds["qa_ddot"].values
+        fd = (v[2:] - v[:-2]) / (2 * TS)
+        assert np.abs(fd - a[1:-1]).max() < 1e-3 * np.abs(a).max()
+        # and qa_dot of qa
+        q = ds["qa"].values
+        fd = (q[2:] - q[:-2]) / (2 * TS)
+        assert np.abs(fd - v[1:-1]).max() < 1e-4 * np.abs(v).max()
+
+
+# -- divergence -------------------------------------------------------------------------------------------
+
+
+def diverging_scenario():
+    """A derivative gain 100x too large: the discrete loop is unstable within milliseconds."""
+    return scenario("sim1", "A", controller=ControllerParameters.nominal().replace(Kd=(50.0, 50.0)))
+
+
+@pytest.mark.parametrize("engine", ["compiled", "reference"])
+def test_divergence_raises(engine):
+    with pytest.raises(SimulationError) as exc:
+        simulate(diverging_scenario(), engine=engine)
+    msg = str(exc.value)
+    m = re.search(r"diverged at t = (\d+\.\d+) s", msg)
+    assert m, msg
+    assert 0.0 < float(m.group(1)) < 0.1
+    assert "sim1" in msg and "path A" in msg
+    assert exc.value.exit_status == 1
