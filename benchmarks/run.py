@@ -105,10 +105,15 @@ def second_run_wall(repeat: int) -> float:
 
 
 def batch_rates(runs: int) -> dict[str, float]:
-    from flexarm.batch import Study, batch
+    """Runs per second: one run in-process (what a worker does per run), serial and local batches."""
+    from flexarm.batch import Study, batch, run_one
 
     study = Study("sim2", ("A",), runs=runs, seed=1)
-    out: dict[str, float] = {}
+    run_one(study, 0)
+    t0 = time.perf_counter()
+    for r in range(20):
+        run_one(study, r)
+    out: dict[str, float] = {"single run (in-process `run_one`)": 20 / (time.perf_counter() - t0)}
     for sched in ("serial", "local"):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
@@ -204,11 +209,11 @@ def main() -> None:
         say(f"## Batch: {args.batch_runs} runs of sim2 on path A")
         say()
         rates = batch_rates(args.batch_runs)
-        single = 1.0 / sim_min
+        single = rates.pop("single run (in-process `run_one`)")
         cores = os.cpu_count() or 1
         say("| scheduler | runs/s | share of cores x single-run speed |")
         say("|---|---|---|")
-        say(f"| single run, warm `simulate` | {single:.1f} | |")
+        say(f"| single run of the study, warm, in-process | {single:.1f} | |")
         for name, rate in rates.items():
             say(f"| {name} | {rate:.1f} | {rate / (cores * single) * 100:.0f} % |")
         say()

@@ -98,11 +98,6 @@ class Jet:
             raise TypeError("division by a Jet is not needed by the model and not supported")
         return Jet(self.c / np.asarray(other, dtype=float)[..., None])
 
-    def __pow__(self, n: int) -> Jet:
-        if n != 2:
-            raise TypeError("only squares of jets are supported")
-        return self * self
-
     def sin_cos(self) -> tuple[Jet, Jet]:
         """``sin`` and ``cos`` of the jet, by the standard coupled recurrence."""
         u = self.c

@@ -16,8 +16,9 @@ Layout of the study directory::
     DIR/runs/<r>.nc      the run's signals (--keep-signals)
     DIR/summary.csv      one row per run, sorted by run (rebuilt from the records at the end)
 
-A study killed at any moment loses only the runs in flight; the same command started again
-skips the recorded runs and completes.
+A study killed at any moment loses only the runs in flight (on a cluster, the chunks of up to
+:data:`RUNS_PER_TASK` runs that workers hold); the same command started again skips the
+recorded runs and completes.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from .effects import MODEL_ERROR_FIELDS, ModelError
 from .errors import FlexarmError, StudyError
 from .io import atomic_path
 
-__all__ = ["Study", "batch", "run_one", "read_summary", "SUMMARY_COLUMNS"]
+__all__ = ["Study", "batch", "run_one", "run_chunk", "read_summary", "SUMMARY_COLUMNS", "RUNS_PER_TASK"]
 
 _METRICS = ("tcp_err_max", "tcp_err_rms", "tau_m_peak_1", "tau_m_peak_2", "u_m_peak_1", "u_m_peak_2")
 #: Columns of summary.csv, in order.
@@ -307,6 +308,17 @@ def batch(
     return directory.write_summary()
 
 
+#: Runs per Dask task (at most). A run takes ~50 ms; Dask's overhead per task (scheduler, client
+#: and transfer, sharing the same cores on a local cluster) is a few ms, so tasks of several runs
+#: keep the workers busy. A study killed mid-way loses at most the chunks in flight.
+RUNS_PER_TASK = 8
+
+
+def run_chunk(study: Study, runs: list[int]) -> list[tuple[dict[str, Any], bytes | None]]:
+    """:func:`run_one` for each run of a chunk (one Dask task)."""
+    return [run_one(study, r) for r in runs]
+
+
 def _execute(study: Study, todo: list[int], scheduler: str, workers: int | None) -> Iterator[tuple]:
     if scheduler == "serial":
         for r in todo:
@@ -333,9 +345,13 @@ def _execute(study: Study, todo: list[int], scheduler: str, workers: int | None)
         except (OSError, TimeoutError, ValueError) as exc:
             raise StudyError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
     try:
-        futures = [client.submit(run_one, study, r, pure=False, key=f"flexarm-run-{r}") for r in todo]
+        slots = max(1, sum(client.nthreads().values()))
+        size = max(1, min(RUNS_PER_TASK, len(todo) // (4 * slots)))
+        chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
+        futures = [client.submit(run_chunk, study, c, pure=False, key=f"flexarm-runs-{c[0]}-{c[-1]}")
+                   for c in chunks]
         for fut in as_completed(futures):
-            yield fut.result()
+            yield from fut.result()
             fut.release()
     finally:
         client.close()
