@@ -17,6 +17,7 @@ from flexarm import kinematics
 from flexarm.accelerometer import Mounting, rotation, specific_force
 from flexarm.errors import ParameterError
 from flexarm.parameters import RobotParameters
+from finite_differences import fd_weights
 
 P0 = RobotParameters.nominal()
 G = P0.g
@@ -30,28 +31,6 @@ def sensor_axes(qa):
     x_s = np.stack((np.cos(phi), -np.sin(phi)), -1)  # link 2 direction, SPEC section 1
     z_s = np.stack((np.sin(phi), np.cos(phi)), -1)
     return np.stack((x_s, z_s), -2)
-
-
-def fd_weights(m: int, n: int) -> np.ndarray:
-    """Central finite-difference weights on the nodes -n..n for derivatives 0..m (Fornberg)."""
-    x = np.arange(-n, n + 1, dtype=float)
-    c = np.zeros((m + 1, x.size))
-    c[0, 0] = 1.0
-    c1, c4 = 1.0, x[0]
-    for i in range(1, x.size):
-        mn, c2, c5, c4 = min(i, m), 1.0, c4, x[i]
-        for j in range(i):
-            c3 = x[i] - x[j]
-            c2 *= c3
-            if j == i - 1:
-                for k in range(mn, 0, -1):
-                    c[k, i] = c1 * (k * c[k - 1, i - 1] - c5 * c[k, i - 1]) / c2
-                c[0, i] = -c1 * c5 * c[0, i - 1] / c2
-            for k in range(mn, 0, -1):
-                c[k, j] = (c4 * c[k, j] - k * c[k - 1, j]) / c3
-            c[0, j] = c4 * c[0, j] / c3
-        c1 = c2
-    return c
 
 
 W2 = fd_weights(2, 5)[2]  # 11-point second derivative

@@ -174,7 +174,7 @@ def test_run_other_scenario_and_path(tmp_path, capsys):
 @pytest.mark.parametrize(
     "extra, words",
     [
-        (["--seed", "-1"], ["--seed", "negative"]),
+        (["--seed", "-1"], ["--seed", "less than 0"]),
         (["--seed", "1.5"], ["--seed", "not an integer"]),
         (["--seed", "x"], ["--seed"]),
         (["--ts", "0"], ["--ts"]),

@@ -19,6 +19,7 @@ from numpy.polynomial import Polynomial
 from flexarm import dynamics, kinematics
 from flexarm._jet import Jet
 from flexarm.parameters import RobotParameters
+from finite_differences import fd_weights
 
 P0 = RobotParameters.nominal()
 SETTINGS = settings(max_examples=50, deadline=None)
@@ -53,28 +54,6 @@ def assert_coefficients_close(got, exact_and_floor, factor: float = 10.0):
     err = np.abs(got - exact)
     bound = factor * floor + 1e-12 * np.abs(exact)
     assert np.all(err <= bound), f"errors {err} exceed {bound}"
-
-
-def fd_weights(m: int, n: int) -> np.ndarray:
-    """Central finite-difference weights on the nodes -n..n for derivatives 0..m (Fornberg)."""
-    x = np.arange(-n, n + 1, dtype=float)
-    c = np.zeros((m + 1, x.size))
-    c[0, 0] = 1.0
-    c1, c4 = 1.0, x[0]
-    for i in range(1, x.size):
-        mn, c2, c5, c4 = min(i, m), 1.0, c4, x[i]
-        for j in range(i):
-            c3 = x[i] - x[j]
-            c2 *= c3
-            if j == i - 1:
-                for k in range(mn, 0, -1):
-                    c[k, i] = c1 * (k * c[k - 1, i - 1] - c5 * c[k, i - 1]) / c2
-                c[0, i] = -c1 * c5 * c[0, i - 1] / c2
-            for k in range(mn, 0, -1):
-                c[k, j] = (c4 * c[k, j] - k * c[k - 1, j]) / c3
-            c[0, j] = c4 * c[0, j] / c3
-        c1 = c2
-    return c
 
 
 FD_N = 7

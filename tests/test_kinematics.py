@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from flexarm import kinematics
 from flexarm.errors import WorkspaceError
 from flexarm.parameters import RobotParameters
+from finite_differences import fd_weights
 
 P0 = RobotParameters.nominal()
 L1, L2 = P0.l
@@ -20,28 +21,6 @@ SETTINGS = settings(max_examples=80, deadline=None)
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
 rates = st.floats(-5.0, 5.0, allow_nan=False)
 qa_strategy = st.tuples(angles, angles).map(np.array)
-
-
-def fd_weights(m: int, n: int) -> np.ndarray:
-    """Central finite-difference weights on the nodes -n..n for derivatives 0..m (Fornberg)."""
-    x = np.arange(-n, n + 1, dtype=float)
-    c = np.zeros((m + 1, x.size))
-    c[0, 0] = 1.0
-    c1, c4 = 1.0, x[0]
-    for i in range(1, x.size):
-        mn, c2, c5, c4 = min(i, m), 1.0, c4, x[i]
-        for j in range(i):
-            c3 = x[i] - x[j]
-            c2 *= c3
-            if j == i - 1:
-                for k in range(mn, 0, -1):
-                    c[k, i] = c1 * (k * c[k - 1, i - 1] - c5 * c[k, i - 1]) / c2
-                c[0, i] = -c1 * c5 * c[0, i - 1] / c2
-            for k in range(mn, 0, -1):
-                c[k, j] = (c4 * c[k, j] - k * c[k - 1, j]) / c3
-            c[0, j] = c4 * c[0, j] / c3
-        c1 = c2
-    return c
 
 
 def derivative(f, t0: float, order: int, h: float, n: int = 4) -> np.ndarray:

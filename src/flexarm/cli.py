@@ -16,24 +16,23 @@ from .errors import FlexarmError
 __all__ = ["main"]
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (accepted: 0, 1, 2, ...)") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative (accepted: 0, 1, 2, ...)")
-    return value
+def _integer(minimum: int):  # noqa: ANN202
+    """An argparse type: an integer >= minimum, with a message saying what is accepted."""
+    accepted = f"accepted: {minimum}, {minimum + 1}, {minimum + 2}, ..."
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({accepted})") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is less than {minimum} ({accepted})")
+        return value
+
+    return parse
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer (accepted: 1, 2, ...)") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
+_seed, _count = _integer(0), _integer(1)
 
 
 def _ranges(text: str) -> dict[str, float]:
