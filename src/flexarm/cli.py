@@ -7,6 +7,7 @@ unless ``--debug``); a run that fails (diverges) with status 1.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -357,6 +358,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"flexarm {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def entry() -> None:  # pragma: no cover (exercised through the installed command)
+    """The console command: :func:`main`, then leave without the interpreter's teardown.
+
+    By the time main returns every output is complete, closed and renamed into place, and any
+    Dask cluster is closed; tearing down the ~2000 modules of numba, xarray, pandas and dask
+    would only add ~0.3 s to every command.
+    """
+    status = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # the reader went away (e.g. `flexarm info | head`)
+        pass
+    os._exit(status)
 
 
 if __name__ == "__main__":  # pragma: no cover
