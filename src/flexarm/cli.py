@@ -367,12 +367,12 @@ def entry() -> None:  # pragma: no cover (exercised through the installed comman
     Dask cluster is closed; tearing down the ~2000 modules of numba, xarray, pandas and dask
     would only add ~0.3 s to every command.
     """
-    status = main()
     try:
+        status = main()
         sys.stdout.flush()
         sys.stderr.flush()
-    except BrokenPipeError:  # the reader went away (e.g. `flexarm info | head`)
-        pass
+    except BrokenPipeError:  # the reader went away (`flexarm info | head`): stop quietly
+        status = 1
     os._exit(status)
 
 
