@@ -238,3 +238,9 @@ def test_score_plot_draws_one_panel_per_scenario():
             for s in ("sim1", "sim3") for p in "AB" for e, r in (("motor", 4.5), ("ekf", 0.002))]
     fig = score_plot(rows)
     assert len(fig.axes) == 2 and [ax.get_title() for ax in fig.axes] == ["sim1", "sim3"]
+
+
+def test_score_on_a_local_cluster_equals_serial():
+    """score runs on the batch machinery: a LocalCluster gives the same table as in-process."""
+    kw = dict(estimators=["motor", "ekf"], scenarios=["sim3"], paths=["A", "C", "B"], seed=4)
+    assert estimators.score(**kw, scheduler="local", workers=2) == estimators.score(**kw)

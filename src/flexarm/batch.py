@@ -28,9 +28,9 @@ import dataclasses
 import json
 import os
 import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,7 @@ from .effects import MODEL_ERROR_FIELDS, ModelError
 from .errors import FlexarmError, StudyError
 from .io import atomic_path
 
-__all__ = ["Study", "batch", "run_one", "run_chunk", "read_summary", "SUMMARY_COLUMNS", "RUNS_PER_TASK"]
+__all__ = ["Study", "batch", "run_one", "map_runs", "read_summary", "SUMMARY_COLUMNS", "RUNS_PER_TASK"]
 
 _METRICS = ("tcp_err_max", "tcp_err_rms", "tau_m_peak_1", "tau_m_peak_2", "u_m_peak_1", "u_m_peak_2")
 #: Columns of summary.csv, in order.
@@ -302,7 +302,7 @@ def batch(
     show = sys.stderr.isatty() if progress is None else progress
     with _progress(study.total, study.total - len(todo), show) as advance:
         if todo:
-            for record, data in _execute(study, todo, scheduler, workers):
+            for record, data in map_runs(partial(run_one, study), todo, scheduler=scheduler, workers=workers):
                 directory.store(record, data)
                 advance()
     return directory.write_summary()
@@ -314,29 +314,45 @@ def batch(
 RUNS_PER_TASK = 8
 
 
-def run_chunk(study: Study, runs: list[int]) -> list[tuple[dict[str, Any], bytes | None]]:
-    """:func:`run_one` for each run of a chunk (one Dask task)."""
-    return [run_one(study, r) for r in runs]
+def _run_chunk(fn: Callable[[Any], Any], items: list[Any]) -> list[Any]:
+    """One Dask task: ``fn`` over a chunk of items."""
+    return [fn(item) for item in items]
 
 
-def _execute(study: Study, todo: list[int], scheduler: str, workers: int | None) -> Iterator[tuple]:
-    if scheduler == "serial":
-        for r in todo:
-            yield run_one(study, r)
+def map_runs(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any],
+    *,
+    scheduler: str = "local",
+    workers: int | None = None,
+) -> Iterator[Any]:
+    """``fn(item)`` for every item, in order of completion, on the chosen scheduler.
+
+    The shared machinery of :func:`batch` and :func:`flexarm.estimators.score`: ``"serial"``
+    runs in this process; ``"local"`` starts a ``LocalCluster`` of ``workers`` processes
+    (default: the machine's cores); an address connects to a running Dask scheduler. Items go
+    to the workers in chunks of up to :data:`RUNS_PER_TASK`. ``fn`` must be picklable (a
+    module-level function or a ``functools.partial`` of one). On a cluster, the first item is
+    computed here, while the workers start, so that the compiled kernels are in the on-disk
+    cache before they get work, instead of every worker compiling them at once.
+
+    Raises
+    ------
+    StudyError
+        Bad worker count, or the scheduler cannot be reached.
+    """
+    items = list(items)
+    if scheduler == "serial" or not items:
+        for item in items:
+            yield fn(item)
         return
-    from .simulation import simulate
-
-    # Compile (or load) the kernels once here, so workers find them in the on-disk cache
-    # instead of all compiling at once.
-    simulate(study.scenario_for(todo[0])[0].replace(noise=None))
+    if workers is not None and workers < 1:
+        raise StudyError(f"workers = {workers!r}: must be >= 1")
     from distributed import Client, LocalCluster, as_completed
 
     if scheduler == "local":
-        n = workers or os.cpu_count() or 1
-        if n < 1:
-            raise StudyError(f"workers = {workers!r}: must be >= 1")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, host="127.0.0.1")
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=None, host="127.0.0.1")
         client = Client(cluster)
     else:
         cluster = None
@@ -345,11 +361,12 @@ def _execute(study: Study, todo: list[int], scheduler: str, workers: int | None)
         except (OSError, TimeoutError, ValueError) as exc:
             raise StudyError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
     try:
+        yield fn(items[0])  # here, while the workers start: fills the kernels' disk cache
+        rest = items[1:]
         slots = max(1, sum(client.nthreads().values()))
-        size = max(1, min(RUNS_PER_TASK, len(todo) // (4 * slots)))
-        chunks = [todo[i : i + size] for i in range(0, len(todo), size)]
-        futures = [client.submit(run_chunk, study, c, pure=False, key=f"flexarm-runs-{c[0]}-{c[-1]}")
-                   for c in chunks]
+        size = max(1, min(RUNS_PER_TASK, len(rest) // (4 * slots)))
+        chunks = [rest[i : i + size] for i in range(0, len(rest), size)]
+        futures = [client.submit(_run_chunk, fn, c, pure=False) for c in chunks]
         for fut in as_completed(futures):
             yield from fut.result()
             fut.release()

@@ -210,7 +210,8 @@ def _cmd_score(args: argparse.Namespace) -> int:
         if dest is not None:
             check_destination(dest)
     start = time.perf_counter()
-    rows = score(names(args.estimators), names(args.scenarios), names(args.paths), seed=args.seed)
+    rows = score(names(args.estimators), names(args.scenarios), names(args.paths), seed=args.seed,
+                 scheduler=args.scheduler, workers=args.workers)
     elapsed = time.perf_counter() - start
     print(format_table(rows))
     pairs = len({(r["scenario"], r["path"]) for r in rows})
@@ -328,6 +329,10 @@ def _parser() -> argparse.ArgumentParser:
     sco.add_argument("--out", type=Path, metavar="TABLE.csv",
                      help="also write the table as CSV: estimator,scenario,path,rmse_mm,max_mm")
     sco.add_argument("--plot", type=Path, metavar="FILE.png", help="also draw the RMSE bar chart")
+    sco.add_argument("--scheduler", default="serial", metavar="serial|local|ADDRESS",
+                     help="where the pairs run, as for 'flexarm batch' (default serial: the 16 "
+                          "standard pairs take about a second, less than a cluster takes to start)")
+    sco.add_argument("--workers", type=_count, metavar="K", help="worker processes of a local cluster")
     sco.set_defaults(func=_cmd_score)
     return parser
 

@@ -46,6 +46,7 @@ import math
 import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -726,11 +727,18 @@ def score(
     scenarios: Iterable[str] = ("sim1", "sim2", "sim3", "sim4"),
     paths: Iterable[str] = ("A", "B", "C", "D"),
     seed: int = 0,
+    *,
+    scheduler: str = "serial",
+    workers: int | None = None,
 ) -> list[dict[str, object]]:
     """Score estimators on scenario-path pairs: the tcp error against the true ``P``.
 
     Every estimator, scenario and path is checked before anything runs. Each pair is simulated
-    once (compiled kernel) and every estimator sees its :func:`estimator_input`.
+    once (compiled kernel) and every estimator sees its :func:`estimator_input`. The pairs run
+    on the batch machinery (:func:`flexarm.batch.map_runs`): in this process by default (the
+    16 standard pairs take about a second, less than a cluster takes to start), or on a local
+    cluster or a Dask scheduler's address for many pairs; there, give estimators by name or
+    ``module:callable`` (or as module-level functions), so that workers can load them.
 
     Returns
     -------
@@ -746,30 +754,44 @@ def score(
         estimate.
     """
     from . import scenario as make_scenario
-    from . import simulate
+    from .batch import map_runs
 
     estimators, scenarios, paths = list(estimators), list(scenarios), list(paths)
     for what, items in (("estimators", estimators), ("scenarios", scenarios), ("paths", paths)):
         if not items:
             raise EstimatorError(f"nothing to score: no {what} given")
-    resolved = [resolve(e) for e in estimators]
-    runs = [make_scenario(s, p, seed=seed) for s in scenarios for p in paths]
-    rows: list[dict[str, object]] = []
-    for sc in runs:
-        ds = simulate(sc)
-        inp = estimator_input(ds, sc)
-        P_true = ds["P"].transpose("t", "axis").values
-        for name, f in resolved:
-            est = run_estimator(f, inp, name)
-            err = np.hypot(*(est.P - P_true).T)
-            rows.append({
-                "estimator": name,
-                "scenario": sc.name,
-                "path": sc.path.name,
-                "rmse_mm": float(np.sqrt(np.mean(err**2)) * 1e3),
-                "max_mm": float(err.max() * 1e3),
-            })
-    return rows
+    for e in estimators:
+        resolve(e)
+    pairs = [(s, p) for s in scenarios for p in paths]
+    for s, p in pairs:
+        make_scenario(s, p, seed=seed)
+    done = dict(map_runs(partial(_score_pair, tuple(estimators), seed), list(enumerate(pairs)),
+                         scheduler=scheduler, workers=workers))
+    return [row for k in range(len(pairs)) for row in done[k]]
+
+
+def _score_pair(estimators: tuple, seed: int, item: tuple[int, tuple[str, str]]) -> tuple[int, list[dict]]:
+    """Simulate one scenario-path pair and score every estimator on it (one task of :func:`score`)."""
+    from . import scenario as make_scenario
+    from . import simulate
+
+    index, (scenario_name, path) = item
+    sc = make_scenario(scenario_name, path, seed=seed)
+    ds = simulate(sc)
+    inp = estimator_input(ds, sc)
+    P_true = ds["P"].transpose("t", "axis").values
+    rows = []
+    for name, f in (resolve(e) for e in estimators):
+        est = run_estimator(f, inp, name)
+        err = np.hypot(*(est.P - P_true).T)
+        rows.append({
+            "estimator": name,
+            "scenario": sc.name,
+            "path": sc.path.name,
+            "rmse_mm": float(np.sqrt(np.mean(err**2)) * 1e3),
+            "max_mm": float(err.max() * 1e3),
+        })
+    return index, rows
 
 
 def format_table(rows: Sequence[dict[str, object]]) -> str:
