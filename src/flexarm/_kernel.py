@@ -42,15 +42,16 @@ MAX_DEFLECTION = 0.1
 OK, NON_FINITE, DEFLECTION = 0, 1, 2
 
 
-def pack_robot(robot: RobotParameters, gains: ControllerParameters) -> np.ndarray:
-    """The robot and controller parameters in the kernel's layout."""
+def pack_robot(robot: RobotParameters, gains: ControllerParameters | None = None) -> np.ndarray:
+    """The robot and controller parameters in the kernel's layout (gains zero if None)."""
     p = np.zeros((N_ROBOT, 2))
     for row, name in (
         (ETA, "eta"), (JM, "jm"), (K_LOW, "k_low"), (K_HIGH, "k_high"), (PSI, "psi"), (D, "d"),
         (F_D, "f_d"), (F_C, "f_c"), (MU_K, "mu_k"), (BETA, "beta"), (ALPHA, "alpha"), (L, "l"),
     ):
         p[row] = getattr(robot, name)
-    p[KP], p[KI], p[KD] = gains.Kp, gains.Ki, gains.Kd
+    if gains is not None:
+        p[KP], p[KI], p[KD] = gains.Kp, gains.Ki, gains.Kd
     p[K3] = (p[K_HIGH] - p[K_LOW]) / (3.0 * p[PSI] ** 2)
     p[M0] = p[K_LOW] * p[PSI] + p[K3] * p[PSI] ** 3
     (m1, m2), (xi1, xi2), (j1, j2), l1, g = robot.m, robot.xi, robot.j, robot.l[0], robot.g

@@ -143,7 +143,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         source = "nominal (flexarm/data/nominal.toml)"
     print(f"Parameters: {source}")
     for params in (robot, controller):
-        print(f"  [{params._table}]")
+        print(f"  [{params.TOML_TABLE}]")
         for name, unit, doc in params.describe():
             v = getattr(params, name)
             text = f"{v[0]:.6g}, {v[1]:.6g}" if isinstance(v, tuple) else f"{v:.6g}"

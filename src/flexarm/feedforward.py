@@ -22,7 +22,7 @@ import numpy as np
 
 from . import _kernel, dynamics
 from ._jet import Jet
-from .parameters import ControllerParameters, RobotParameters
+from .parameters import RobotParameters
 from .paths import PathSample
 
 __all__ = ["FeedForward", "feedforward"]
@@ -75,7 +75,7 @@ def feedforward(sample: PathSample, params: RobotParameters, ts: float) -> FeedF
     dq = np.empty((3,) + tau.shape)
     damped = np.asarray(params.d) > 0.0
     if damped.any():
-        p = _kernel.pack_robot(params, ControllerParameters.nominal())
+        p = _kernel.pack_robot(params)
         dq0 = dynamics.tau_s_inverse(-tau[0], params)
         k_max = max(params.k_high[i] / params.d[i] for i in range(2) if damped[i])
         n_sub = max(1, math.ceil(ts * k_max / _ODE_STEP_PER_TIME_CONSTANT))

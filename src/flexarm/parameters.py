@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Self
+from typing import Any, Callable, ClassVar, Self
 
 import numpy as np
 
@@ -59,7 +59,7 @@ class _ParameterSet:
     """Shared behaviour of the parameter dataclasses: validation, TOML, replace."""
 
     #: Name of this set's table in a TOML file.
-    _table: str = ""
+    TOML_TABLE: ClassVar[str] = ""
 
     def __post_init__(self) -> None:
         where = type(self).__name__
@@ -104,7 +104,7 @@ class _ParameterSet:
         unknown = sorted(set(table) - names)
         if unknown:
             raise InputFileError(
-                f"{where}: unknown key(s) {', '.join(unknown)} in [{cls._table}]; "
+                f"{where}: unknown key(s) {', '.join(unknown)} in [{cls.TOML_TABLE}]; "
                 f"accepted: {', '.join(sorted(names))}"
             )
         try:
@@ -136,7 +136,7 @@ class _ParameterSet:
 
     def to_toml(self) -> str:
         """The set as a TOML table, readable by :meth:`from_toml`."""
-        lines = [f"[{self._table}]"]
+        lines = [f"[{self.TOML_TABLE}]"]
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             text = f"[{v[0]!r}, {v[1]!r}]" if isinstance(v, tuple) else repr(v)
@@ -173,7 +173,7 @@ class RobotParameters(_ParameterSet):
     naming the field, the value and the rule.
     """
 
-    _table = "robot"
+    TOML_TABLE = "robot"
 
     g: float = _param("m/s^2", "gravitational acceleration", NON_NEGATIVE)
     m: Pair = _param("kg", "link mass", POSITIVE)
@@ -205,7 +205,7 @@ class RobotParameters(_ParameterSet):
 class ControllerParameters(_ParameterSet):
     """The diagonal PID controller (SPEC section 8): sample period and gains, motor side."""
 
-    _table = "controller"
+    TOML_TABLE = "controller"
 
     ts: float = _param("s", "controller sample period", SAMPLE_PERIOD)
     Kp: Pair = _param("N m/rad", "proportional gain, motor side", NON_NEGATIVE)
@@ -221,7 +221,7 @@ def _read_toml(text: str, where: str) -> dict[str, Any]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{where}: not valid TOML: {exc}") from None
-    tables = {cls._table for cls in _SETS}
+    tables = {cls.TOML_TABLE for cls in _SETS}
     unknown = sorted(set(data) - tables)
     if unknown:
         raise InputFileError(
@@ -238,7 +238,7 @@ def _read_toml(text: str, where: str) -> dict[str, Any]:
 def _nominal_sets() -> dict[type, _ParameterSet]:
     text = resources.files("flexarm").joinpath("data").joinpath(_NOMINAL_FILE).read_text("utf-8")
     data = _read_toml(text, _NOMINAL_FILE)
-    return {cls: cls._from_table(data[cls._table], None, _NOMINAL_FILE) for cls in _SETS}
+    return {cls: cls._from_table(data[cls.TOML_TABLE], None, _NOMINAL_FILE) for cls in _SETS}
 
 
 def _nominal(cls: type) -> Any:
@@ -267,5 +267,5 @@ def load_parameters(path: str | Path) -> dict[type, Any]:
     data = _read_toml(text, str(path))
     nominal = _nominal_sets()
     return {
-        cls: cls._from_table(data.get(cls._table, {}), nominal[cls], str(path)) for cls in _SETS
+        cls: cls._from_table(data.get(cls.TOML_TABLE, {}), nominal[cls], str(path)) for cls in _SETS
     }

@@ -20,6 +20,7 @@ from . import __version__, _kernel, accelerometer, dynamics, kinematics
 from .controller import Pid
 from .errors import SimulationError
 from .feedforward import FeedForward, feedforward
+from .parameters import RobotParameters
 from .paths import PathSample
 from .scenarios import Scenario
 
@@ -68,8 +69,8 @@ class Prepared:
     """Everything the closed loop needs, computed before it runs (useful to estimators too)."""
 
     scenario: Scenario
-    robot: object  # RobotParameters with the complexity switches applied
-    ffw_robot: object  # the feed-forward's model, complexity applied
+    robot: RobotParameters  # the true robot, complexity switches applied
+    ffw_robot: RobotParameters  # the feed-forward's model, complexity switches applied
     sample: PathSample
     ff: FeedForward
     x0: np.ndarray
