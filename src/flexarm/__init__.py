@@ -13,18 +13,18 @@ first use and is cached on disk.
 #: The package version (also recorded in every output).
 __version__ = "0.1.0"
 
-from . import accelerometer, dynamics, effects, errors, kinematics, paths  # noqa: E402
+from . import accelerometer, batch, dynamics, effects, errors, io, kinematics, metrics, paths  # noqa: E402
+from . import accessor  # noqa: E402, F401 (registers the ds.flexarm accessor; no matplotlib)
+from . import estimators  # noqa: E402
 from .accelerometer import Mounting  # noqa: E402
 from .dynamics import ModelComplexity  # noqa: E402
 from .errors import FlexarmError  # noqa: E402
+from .estimators import score  # noqa: E402
 from .linearize import linearize  # noqa: E402
 from .parameters import ControllerParameters, RobotParameters  # noqa: E402
 from .paths import Path, PathLimits  # noqa: E402
 from .scenarios import Scenario, scenario  # noqa: E402
 from .simulation import simulate  # noqa: E402
-from . import estimators  # noqa: E402
-from .estimators import score  # noqa: E402
-from . import accessor  # noqa: E402, F401 (registers the ds.flexarm accessor; no matplotlib)
 
 __all__ = [
     "__version__",
@@ -42,9 +42,12 @@ __all__ = [
     "PathLimits",
     "FlexarmError",
     "accelerometer",
+    "batch",
     "dynamics",
     "effects",
     "errors",
+    "io",
     "kinematics",
+    "metrics",
     "paths",
 ]
