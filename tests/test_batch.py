@@ -115,11 +115,12 @@ def test_client_killed_and_restarted_equals_uninterrupted(tmp_path):
     done = len(list((out / "records").glob("*.json")))
     assert 5 <= done < 40, "killed too late to test anything"
     assert not (out / "summary.csv").exists()
-    assert not list(out.rglob("*.json.*.part")) or True  # a partial temp file may remain; never a record
     for f in (out / "records").glob("*.json"):
-        json.loads(f.read_text())  # every record present is complete
+        json.loads(f.read_text())  # every record present is complete (a kill leaves at most a .part)
+    (out / "records" / ".39.json.abc.part").write_text('{"run": 39, "tru')  # as a kill mid-write would
     assert cli.main(cmd[3:]) == 0
     assert (out / "summary.csv").read_text() == reference
+    assert not list(out.rglob("*.part"))
 
 
 def test_worker_killed_study_completes(tmp_path):

@@ -213,6 +213,8 @@ class _Directory:
         self.records.mkdir(exist_ok=True)
         if study.keep_signals:
             self.runs.mkdir(exist_ok=True)
+        for stale in (*self.records.glob(".*.part"), *self.runs.glob(".*.part")):
+            stale.unlink(missing_ok=True)  # half-written by a study killed mid-write
 
     def done(self) -> set[int]:
         done = set()
