@@ -16,7 +16,7 @@ import numpy as np
 
 import flexarm
 from flexarm.estimators import Estimate, EstimatorInput, format_table, write_csv
-from flexarm.scoring_plot import score_plot
+from flexarm.plotting import score_plot
 
 out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
 out.mkdir(parents=True, exist_ok=True)

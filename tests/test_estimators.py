@@ -232,7 +232,7 @@ def test_cli_score_refuses_unknown_names(option, value, match, capsys):
 
 
 def test_score_plot_draws_one_panel_per_scenario():
-    from flexarm.scoring_plot import score_plot
+    from flexarm.plotting import score_plot
 
     rows = [dict(estimator=e, scenario=s, path=p, rmse_mm=r, max_mm=2 * r)
             for s in ("sim1", "sim3") for p in "AB" for e, r in (("motor", 4.5), ("ekf", 0.002))]

@@ -220,7 +220,7 @@ def _cmd_score(args: argparse.Namespace) -> int:
         write_csv(rows, args.out)
         print(f"table -> {args.out}")
     if args.plot is not None:
-        from .scoring_plot import score_plot
+        from .plotting import score_plot
 
         score_plot(rows, out=args.plot)
         print(f"plot -> {args.plot}")

@@ -8,6 +8,7 @@ tested and reused on their own.
 - :func:`run_plot`: overview of one run (tcp path, tcp error, motor torques, accelerometer).
 - :func:`paths_plot`: the predefined paths A-D (like figure 4.1 of the report).
 - :func:`arm_animation`: an animated GIF of the arm, the motor-side pose and the tcp trace.
+- :func:`score_plot`: the tcp error of estimators (:func:`flexarm.estimators.score`).
 
 Figures are :class:`~matplotlib.figure.Figure` objects, not pyplot state, so this works headless
 and never opens a window. The core of flexarm never imports matplotlib: this module is imported
@@ -20,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +42,7 @@ __all__ = [
     "run_plot",
     "paths_plot",
     "arm_animation",
+    "score_plot",
     "arm_pose",
     "ArmPose",
     "direction_arrows",
@@ -499,4 +502,53 @@ def arm_animation(ds: xr.Dataset, *, out: str | os.PathLike, exaggerate: float =
                          interval=1000 / fps, blit=False, repeat=False, cache_frame_data=False)
     with atomic_path(out) as tmp:
         anim.save(tmp, writer=_GifWriter(fps=fps), dpi=dpi)
+    return fig
+
+
+def score_plot(table: Sequence[dict[str, object]], *, out: str | os.PathLike | None = None) -> Figure:
+    """Bar chart of the tcp RMSE: one panel per scenario, paths grouped, one bar per estimator.
+
+    Parameters
+    ----------
+    table : sequence of dict
+        Rows with keys ``estimator``, ``scenario``, ``path``, ``rmse_mm`` (and ``max_mm``,
+        drawn as a tick above each bar), as returned by :func:`flexarm.estimators.score`.
+    out : path, optional
+        Also save the figure there (format from the extension), atomically.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    rows = list(table)
+    if not rows:
+        raise ValueError("score_plot: the table is empty")
+    names = list(dict.fromkeys(str(r["estimator"]) for r in rows))
+    scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+    paths = list(dict.fromkeys(str(r["path"]) for r in rows))
+    cell = {(str(r["scenario"]), str(r["path"]), str(r["estimator"])): r for r in rows}
+
+    fig = _figure(figsize=(2.2 + 2.4 * len(scenarios), 4.2))
+    axes = fig.subplots(1, len(scenarios), sharey=True, squeeze=False)[0]
+    width = 0.8 / len(names)
+    colours = [f"C{i}" for i in range(len(names))]
+    for ax, sc in zip(axes, scenarios):
+        for i, (name, colour) in enumerate(zip(names, colours)):
+            xs, rmse, peak = [], [], []
+            for j, p in enumerate(paths):
+                r = cell.get((sc, p, name))
+                if r is None:
+                    continue
+                xs.append(j - 0.4 + (i + 0.5) * width)
+                rmse.append(float(r["rmse_mm"]) * 1e3)
+                peak.append(float(r.get("max_mm", float("nan"))) * 1e3)
+            ax.bar(xs, rmse, width=width * 0.9, color=colour, label=name if ax is axes[0] else None)
+            ax.plot(xs, peak, linestyle="none", marker="_", markersize=8, color=colour)
+        ax.set_title(sc)
+        ax.set_xticks(range(len(paths)), [f"path {p}" for p in paths])
+        ax.set_yscale("log")
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+    axes[0].set_ylabel("tcp error [um]: RMSE (bars), max (ticks)")
+    fig.legend(loc="outside upper center", ncols=len(names), frameon=False)
+    _save(fig, out)
     return fig
