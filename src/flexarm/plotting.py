@@ -522,7 +522,7 @@ def score_plot(table: Sequence[dict[str, object]], *, out: str | os.PathLike | N
     """
     rows = list(table)
     if not rows:
-        raise ValueError("score_plot: the table is empty")
+        raise ParameterError("score_plot: the table is empty")
     names = list(dict.fromkeys(str(r["estimator"]) for r in rows))
     scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
     paths = list(dict.fromkeys(str(r["path"]) for r in rows))

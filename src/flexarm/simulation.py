@@ -18,7 +18,7 @@ import xarray as xr
 
 from . import __version__, _kernel, accelerometer, dynamics, kinematics
 from .controller import Pid
-from .errors import SimulationError
+from .errors import ParameterError, SimulationError
 from .feedforward import FeedForward, feedforward
 from .parameters import RobotParameters
 from .paths import PathSample
@@ -122,14 +122,11 @@ def simulate(sc: Scenario, *, engine: Literal["compiled", "reference"] = "compil
     SimulationError
         The run diverged (the message gives the time and the state).
     """
+    loops = {"compiled": _closed_loop_compiled, "reference": _closed_loop_reference}
+    if engine not in loops:
+        raise ParameterError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
     prep = prepare(sc)
-    if engine == "compiled":
-        loop = _closed_loop_compiled
-    elif engine == "reference":
-        loop = _closed_loop_reference
-    else:
-        raise ValueError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
-    qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m = loop(prep)
+    qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m = loops[engine](prep)
     return _dataset(prep, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m)
 
 
