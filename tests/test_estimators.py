@@ -140,6 +140,57 @@ def test_ekf_beats_motor_deflection_on_sim1(sim1_a):
     assert ekf_rmse < 0.6 * deaf_rmse, (ekf_rmse, deaf_rmse)
 
 
+def test_ekf_bias_learns_the_accelerometer_offset_of_sim4():
+    """On sim4 A the offset states make the filter 2-3 times better than ``ekf`` (measured 5.1
+    vs 13.0 um RMS), and the final offset is the accelerometer's error at rest.
+
+    The truth the filter should reach is not sim4's drift (0.2, 0.2) m/s^2 alone: the
+    calibration error (r = (4 mm, -5 mm), dphi = 2 deg) rotates gravity in the reading by
+    ~g sin(2 deg) ~ 0.34 m/s^2, so at rest the reading is off by the mean of
+    ``acc_meas - acc`` (``acc``: the true specific force of the nominal sensor), here about
+    (-0.14, 0.15) m/s^2, which the test may see and the estimator not. Over the final rest
+    (0.5 s, 501 samples) the noise averages to 0.02 / sqrt(501) ~ 9e-4 m/s^2; the filter
+    reaches it within 5e-4 (measured 4e-4 and 1e-4 m/s^2); the bound, 0.01 m/s^2, is 5 %
+    of the drift. Without an offset state the plain filter has nowhere to put it.
+    """
+    sc = flexarm.scenario("sim4", "A", seed=0)
+    ds = flexarm.simulate(sc)
+    inp = estimator_input(ds, sc)
+    ekf_rmse, _ = rmse_max(estimators.ekf(inp), ds)
+    bias_rmse, _ = rmse_max(estimators.ESTIMATORS["ekf-bias"](inp), ds)
+    assert bias_rmse < 0.6 * ekf_rmse, (bias_rmse, ekf_rmse)
+    xs = estimators.ekf_states(inp, bias=True)
+    assert xs.shape == (inp.n, 10)
+    moving = np.nonzero(np.abs(inp.qa_ref_dot).max(axis=1) > 0)[0]
+    rest = slice(moving.max() + 1, inp.n)  # the final rest of the reference
+    assert inp.n - rest.start > 400
+    offset = (ds["acc_meas"].values - ds["acc"].values)[rest].mean(axis=0)
+    assert np.abs(offset - 0.2).max() > 0.1  # the calibration error counts, not the drift alone
+    np.testing.assert_allclose(xs[-1, 8:], offset, rtol=0, atol=0.01)
+    # the same filter with the bias flag off is ekf itself
+    np.testing.assert_array_equal(estimators.ekf_states(inp)[:, :2], estimators.ekf(inp).qa)
+
+
+def test_ekf_bias_finds_no_offset_on_sim1(sim1_a):
+    """With a perfect accelerometer the offset stays near zero and the filter as good as ekf."""
+    _, ds, inp = sim1_a
+    xs = estimators.ekf_states(inp, bias=True)
+    assert np.abs(xs[-1, 8:]).max() < 0.02, xs[-1, 8:]
+    ekf_rmse, _ = rmse_max(estimators.ekf(inp), ds)
+    bias_rmse, _ = rmse_max(estimators.ekf_bias(inp), ds)
+    assert bias_rmse < 1.3 * ekf_rmse, (bias_rmse, ekf_rmse)
+
+
+def test_ekf_bias_is_built_in_but_not_scored_by_default(sim1_a):
+    import inspect
+
+    assert estimators.resolve("ekf-bias") == ("ekf-bias", estimators.ekf_bias)
+    default = inspect.signature(estimators.score).parameters["estimators"].default
+    assert tuple(default) == ("motor", "motor-deflection", "ekf")
+    with pytest.raises(EstimatorError, match=r"ekf-bias: x0 must be 10 finite numbers"):
+        estimators.ekf_bias(sim1_a[2], x0=np.zeros(8))
+
+
 # -- user estimators and validation ---------------------------------------------------------
 
 USER_MODULE = '''

@@ -32,6 +32,10 @@ Built-in estimators (:data:`ESTIMATORS`):
 ``ekf``
     An extended Kalman filter on the model's flexible dynamics, with the motor angles and the
     accelerometer as measurements (:func:`ekf`; compiled with numba).
+``ekf-bias``
+    The same filter with a constant accelerometer offset in {s} as two more states, learnt
+    from the data (:func:`ekf_bias`), for the drift of sim2-sim4. Not in :func:`score`'s
+    default list.
 
 :func:`score` runs scenarios, applies estimators and returns rows
 ``(estimator, scenario, path, rmse_mm, max_mm)``: the tcp error of each estimate against the
@@ -68,6 +72,8 @@ __all__ = [
     "motor",
     "motor_deflection",
     "ekf",
+    "ekf_bias",
+    "ekf_states",
     "ekf_noise",
     "resolve",
     "run_estimator",
@@ -305,6 +311,11 @@ class EkfNoise:
         Initial variance of each arm angle [rad^2].
     p0_rate : float
         Initial variance of each rate [(rad/s)^2].
+    p0_bias : float
+        Initial variance of each accelerometer-offset axis [(m/s^2)^2] (:func:`ekf_bias` only).
+    bias_rw : float
+        Random-walk power spectral density of each offset axis [(m/s^2)^2/s] (:func:`ekf_bias`
+        only).
     """
 
     r_qm: float
@@ -314,6 +325,8 @@ class EkfNoise:
     arm_torque: float
     p0_arm: float
     p0_rate: float
+    p0_bias: float = 0.2**2
+    bias_rw: float = 0.005**2
 
 
 #: Unmodelled link-side torque [N m] (standard deviation, per joint): 0.1 % of the gravity
@@ -327,6 +340,18 @@ ARM_TORQUE_SIGMA = 1.0
 P0_ARM_SIGMA = 1e-4
 #: Initial rate standard deviation [rad/s]: the robot starts at rest (tiny, for conditioning).
 P0_RATE_SIGMA = 1e-5
+#: Initial standard deviation of each accelerometer-offset axis of :func:`ekf_bias` [m/s^2]:
+#: the largest drift delta_s that SPEC 10 considers (sim4, 0.2 m/s^2 per axis). The prior mean
+#: is the nominal drift ``inp.drift`` = (0, 0).
+P0_BIAS_SIGMA = 0.2
+#: Random-walk density of each offset axis of :func:`ekf_bias` [m/s^2 / sqrt(s)]. The drift of
+#: SPEC 4 is a constant, so the walk only keeps the filter from freezing its estimate: over a
+#: run of paths A-D (~3.3 s) it lets the offset move by 0.005 * sqrt(3.3) ~ 0.009 m/s^2 (one
+#: sigma), 5 % of the largest drift and under half the accelerometer's per-sample noise
+#: (0.02 m/s^2). Per sample (1 ms) that is 1.6e-4 m/s^2, against the ~0.02 / sqrt(k) that k
+#: samples of the accelerometer resolve: after the first ~0.1 s the estimate is held by the
+#: data's average, not by the walk, so it is nearly constant over a run.
+BIAS_RW_SIGMA = 0.005
 
 
 def ekf_noise(inp: EstimatorInput) -> EkfNoise:
@@ -346,6 +371,8 @@ def ekf_noise(inp: EstimatorInput) -> EkfNoise:
     - Initial state: static equilibrium of ``qa_ref[0]`` on the model, at rest; variances
       :data:`P0_ARM_SIGMA`^2 on the arm angles, ``r_qm / eta^2`` on the motor coordinates,
       :data:`P0_RATE_SIGMA`^2 on the rates.
+    - Accelerometer offset (:func:`ekf_bias` only): initial variance :data:`P0_BIAS_SIGMA`^2
+      (the largest drift of SPEC 10), random-walk density :data:`BIAS_RW_SIGMA`^2 (see its note).
     """
     ripple, resolver, noise = TorqueRipple(), ResolverRipple(), inp.noise
     return EkfNoise(
@@ -356,6 +383,8 @@ def ekf_noise(inp: EstimatorInput) -> EkfNoise:
         arm_torque=ARM_TORQUE_SIGMA**2,
         p0_arm=P0_ARM_SIGMA**2,
         p0_rate=P0_RATE_SIGMA**2,
+        p0_bias=P0_BIAS_SIGMA**2,
+        bias_rw=BIAS_RW_SIGMA**2,
     )
 
 
@@ -385,8 +414,47 @@ def ekf(inp: EstimatorInput, noise: EkfNoise | None = None, *, x0: np.ndarray | 
     EstimatorError
         The filter diverged (non-finite state or covariance).
     """
+    qa = ekf_states(inp, noise, x0=x0)[:, :2]
+    return Estimate(P=kinematics.forward(qa, inp.model), qa=qa)
+
+
+def ekf_bias(inp: EstimatorInput, noise: EkfNoise | None = None, *, x0: np.ndarray | None = None) -> Estimate:
+    """:func:`ekf` with a constant accelerometer offset ``b = (b_xs, b_zs)`` in {s} as two more states.
+
+    Measurement model ``acc = R(qa) (P'' + G_b) + b`` (SPEC 4 with the drift ``delta_s`` as an
+    unknown), ``b`` a slow random walk, so that the filter learns the offset instead of reading
+    it as motion. The offset absorbs whatever of the accelerometer's error is (nearly) constant:
+    the drift, and at rest also the calibration error's reading (``dphi`` rotates gravity by
+    ~``g dphi``), which is not constant when the arm turns (the filter follows it only as fast
+    as the random walk lets it).
+
+    Settings: :func:`ekf_noise` (``p0_bias``, ``bias_rw``: :data:`P0_BIAS_SIGMA`,
+    :data:`BIAS_RW_SIGMA`); prior mean of ``b`` the nominal drift ``inp.drift``. ``x0``: 10
+    values ``(q, q', b)``. The offset estimates are ``ekf_states(inp, bias=True)[:, 8:10]``.
+
+    Raises
+    ------
+    EstimatorError
+        The filter diverged (non-finite state or covariance).
+    """
+    qa = ekf_states(inp, noise, x0=x0, bias=True)[:, :2]
+    return Estimate(P=kinematics.forward(qa, inp.model), qa=qa)
+
+
+def ekf_states(inp: EstimatorInput, noise: EkfNoise | None = None, *, x0: np.ndarray | None = None,
+               bias: bool = False) -> np.ndarray:
+    """The posterior states of :func:`ekf` (``bias=False``, (n, 8): ``q, q'``) or of
+    :func:`ekf_bias` (``bias=True``, (n, 10): ``q, q', b``) at every sample.
+
+    Raises
+    ------
+    EstimatorError
+        A bad ``x0``, or the filter diverged (non-finite state or covariance).
+    """
     from .simulation import substeps
 
+    name = "ekf-bias" if bias else "ekf"
+    nx = 10 if bias else 8
     model = inp.model
     nz = noise if noise is not None else ekf_noise(inp)
     p = _kernel.pack_robot(model, inp.controller)
@@ -395,24 +463,25 @@ def ekf(inp: EstimatorInput, noise: EkfNoise | None = None, *, x0: np.ndarray | 
     jm = np.asarray(model.jm)
     if x0 is None:
         q0, _ = dynamics.static_equilibrium(inp.qa_ref[0], model)
-        x0 = np.concatenate((q0, np.zeros(4)))
+        x0 = np.concatenate((q0, np.zeros(4), np.asarray(inp.drift, dtype=float)[:nx - 8]))
     else:
         x0 = np.array(x0, dtype=float)
-        if x0.shape != (8,) or not np.all(np.isfinite(x0)):
-            raise EstimatorError(f"ekf: x0 must be 8 finite numbers (q, q'), got shape {x0.shape}")
-    p0 = np.array([nz.p0_arm, nz.p0_arm, *(nz.r_qm / eta**2), *([nz.p0_rate] * 4)])
+        if x0.shape != (nx,) or not np.all(np.isfinite(x0)):
+            what = "(q, q', b)" if bias else "(q, q')"
+            raise EstimatorError(f"{name}: x0 must be {nx} finite numbers {what}, got shape {x0.shape}")
+    p0 = np.array([nz.p0_arm, nz.p0_arm, *(nz.r_qm / eta**2), *([nz.p0_rate] * 4),
+                   *([nz.p0_bias] * (nx - 8))])
     settings = np.array([nz.r_qm, nz.r_acc, nz.torque_const, nz.torque_rel, nz.arm_torque,
-                         model.g, jm[0] * eta[0], jm[1] * eta[1]])
+                         model.g, jm[0] * eta[0], jm[1] * eta[1], nz.bias_rw])
     xs, k_fail = _ekf_run(p, e0, settings, np.ascontiguousarray(inp.qm_meas),
                           np.ascontiguousarray(inp.acc_meas), np.ascontiguousarray(inp.tau_m),
-                          x0, p0, inp.ts, substeps(inp.ts))
+                          x0, p0, inp.ts, substeps(inp.ts), bias)
     if k_fail < inp.n:
         raise EstimatorError(
-            f"ekf diverged at t = {k_fail * inp.ts:.4f} s (non-finite state, or a covariance "
+            f"{name} diverged at t = {k_fail * inp.ts:.4f} s (non-finite state, or a covariance "
             "that is no longer positive definite)"
         )
-    qa = xs[:, :2]
-    return Estimate(P=kinematics.forward(qa, model), qa=qa)
+    return xs
 
 
 # Finite-difference steps of the Jacobians: angles [rad], rates [rad/s]. Forward differences:
@@ -518,39 +587,50 @@ def _cholesky_solve(S: np.ndarray, B: np.ndarray, X: np.ndarray) -> bool:
 @njit(cache=True)
 def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.ndarray,
              acc_meas: np.ndarray, tau_m: np.ndarray, x0: np.ndarray, p0: np.ndarray,
-             ts: float, n_sub: int):  # noqa: ANN201
-    """Run the filter over all samples; returns the posterior states (n, 8) and the failing sample."""
+             ts: float, n_sub: int, bias: bool):  # noqa: ANN201
+    """Run the filter over all samples; returns the posterior states (n, nx) and the failing sample.
+
+    ``nx = 8`` (``x = (q, q')``) or, with ``bias``, ``nx = 10``: two more states
+    ``b = (b_xs, b_zs)``, an accelerometer offset in {s} added to the measured specific force,
+    a random walk of density ``settings[8]`` [(m/s^2)^2/s] per axis. The dynamics (``rhs``,
+    the RK4 prediction) and ``_specific_force`` only read and write ``x[0:8]``.
+    """
     r_qm, r_acc, q_tc, q_tr, q_arm, g = settings[0], settings[1], settings[2], settings[3], settings[4], settings[5]
     jm_eta = settings[6:8]
+    q_bias = settings[8]
+    nx = 10 if bias else 8
     n = qm_meas.shape[0]
-    xs = np.zeros((n, 8))
+    xs = np.zeros((n, nx))
     x = x0.copy()
     P = np.diag(p0)
     u = np.zeros(2)
     xd = np.empty(8)
-    xp = np.empty(8)
+    xp = np.empty(nx)
     fa = np.empty(8)
     fb = np.empty(8)
     k1, k2, k3, k4, xt = np.empty(8), np.empty(8), np.empty(8), np.empty(8), np.empty(8)
-    A = np.zeros((8, 8))
-    Phi = np.empty((8, 8))
-    T1 = np.empty((8, 8))
-    T2 = np.empty((8, 8))
-    Qc = np.zeros((8, 8))
-    H = np.zeros((4, 8))
+    A = np.zeros((nx, nx))
+    Phi = np.empty((nx, nx))
+    T1 = np.empty((nx, nx))
+    T2 = np.empty((nx, nx))
+    Qc = np.zeros((nx, nx))
+    H = np.zeros((4, nx))
     R = np.zeros((4, 4))
     R[0, 0] = R[1, 1] = r_qm
     R[2, 2] = R[3, 3] = r_acc
     H[0, 2] = p[_kernel.ETA, 0]
     H[1, 3] = p[_kernel.ETA, 1]
+    if bias:  # acc = (specific force) + b: constant columns
+        H[2, 8] = 1.0
+        H[3, 9] = 1.0
     z = np.empty(4)
     hx = np.empty(4)
     sa = np.empty(2)
     sb = np.empty(2)
-    PHt = np.empty((8, 4))
+    PHt = np.empty((nx, 4))
     S = np.empty((4, 4))
-    K = np.empty((8, 4))
-    IKH = np.empty((8, 8))
+    K = np.empty((nx, 4))
+    IKH = np.empty((nx, nx))
     steps = np.array([_FD_ANGLE] * 4 + [_FD_RATE] * 4)
     a_arm, b_arm, c_arm = p[_kernel.ARM, 0], p[_kernel.ARM, 1], p[_kernel.ARM + 1, 0]
     for k in range(n):
@@ -560,6 +640,9 @@ def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.nda
         hx[0] = p[_kernel.ETA, 0] * x[2]
         hx[1] = p[_kernel.ETA, 1] * x[3]
         hx[2], hx[3] = sa[0], sa[1]
+        if bias:
+            hx[2] += x[8]
+            hx[3] += x[9]
         for j in range(8):
             xp[:] = x
             xp[j] += steps[j]
@@ -568,44 +651,44 @@ def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.nda
             H[3, j] = (sb[1] - sa[1]) / steps[j]
         z[0], z[1] = qm_meas[k, 0], qm_meas[k, 1]
         z[2], z[3] = acc_meas[k, 0], acc_meas[k, 1]
-        for i in range(8):
+        for i in range(nx):
             for j in range(4):
                 s = 0.0
-                for m in range(8):
+                for m in range(nx):
                     s += P[i, m] * H[j, m]
                 PHt[i, j] = s
         for i in range(4):
             for j in range(4):
                 s = R[i, j]
-                for m in range(8):
+                for m in range(nx):
                     s += H[i, m] * PHt[m, j]
                 S[i, j] = s
         if not _cholesky_solve(S, PHt, K):
             return xs, k
-        for i in range(8):
+        for i in range(nx):
             s = 0.0
             for j in range(4):
                 s += K[i, j] * (z[j] - hx[j])
             x[i] += s
         # Joseph form: P = (I - K H) P (I - K H)^T + K R K^T
-        for i in range(8):
-            for j in range(8):
+        for i in range(nx):
+            for j in range(nx):
                 s = 1.0 if i == j else 0.0
                 for m in range(4):
                     s -= K[i, m] * H[m, j]
                 IKH[i, j] = s
         _matmul(IKH, P, T1)
-        for i in range(8):
+        for i in range(nx):
             for j in range(i + 1):
                 s = 0.0
-                for m in range(8):
+                for m in range(nx):
                     s += T1[i, m] * IKH[j, m]
                 for m in range(4):
                     s += K[i, m] * R[m, m] * K[j, m]
                 P[i, j] = s
                 P[j, i] = s
         ok = True
-        for i in range(8):
+        for i in range(nx):
             if not (math.isfinite(x[i]) and math.isfinite(P[i, i])):
                 ok = False
         if not ok:
@@ -614,7 +697,8 @@ def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.nda
         if k + 1 == n:
             break
         # -- prediction to t_{k+1} --
-        # A = df/dx: rows 0-3 are (0 I); rows 4-7 by forward differences.
+        # A = df/dx: rows 0-3 are (0 I); rows 4-7 by forward differences in the columns 0-7;
+        # the bias (rows and columns 8-9) is constant: zero, never written.
         _kernel.rhs(x, u, 0.0, False, p, e, fa)
         for j in range(8):
             xp[:] = x
@@ -625,8 +709,8 @@ def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.nda
                 A[4 + i, j] = (fb[4 + i] - fa[4 + i]) / steps[j]
         _rk4_transition(A, ts, n_sub, Phi, T1)
         # Qc: held torque errors as white noise of density var * ts on the accelerations.
-        for i in range(8):
-            for j in range(8):
+        for i in range(nx):
+            for j in range(nx):
                 Qc[i, j] = 0.0
         s2 = math.sin(x[1])
         m11, m12, m22 = a_arm - 2.0 * b_arm * s2, c_arm - b_arm * s2, c_arm
@@ -638,15 +722,17 @@ def _ekf_run(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.nda
         for i in range(2):
             var = q_tc + q_tr * u[i] * u[i]
             Qc[6 + i, 6 + i] = var / (jm_eta[i] * jm_eta[i]) * ts
+        if bias:  # random walk of the offset
+            Qc[8, 8] = Qc[9, 9] = q_bias
         # P = Phi P Phi^T + (Phi Qc Phi^T + Qc) ts / 2
-        for i in range(8):
-            for j in range(8):
+        for i in range(nx):
+            for j in range(nx):
                 T2[i, j] = P[i, j] + 0.5 * ts * Qc[i, j]
         _matmul(Phi, T2, T1)
-        for i in range(8):
+        for i in range(nx):
             for j in range(i + 1):
                 s = 0.0
-                for m in range(8):
+                for m in range(nx):
                     s += T1[i, m] * Phi[j, m]
                 s += 0.5 * ts * Qc[i, j]
                 P[i, j] = s
@@ -662,6 +748,7 @@ ESTIMATORS: dict[str, Estimator] = {
     "motor": motor,
     "motor-deflection": motor_deflection,
     "ekf": ekf,
+    "ekf-bias": ekf_bias,
 }
 
 
