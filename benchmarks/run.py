@@ -225,11 +225,13 @@ def main() -> None:
 
     score(scenarios=("sim1",), paths=("A",))  # compile / load the EKF
     t0 = time.perf_counter()
-    rows = score()
+    score()  # the default estimators, timed
     t_score = time.perf_counter() - t0
+    rows = score(estimators=("motor", "motor-deflection", "ekf", "ekf-bias"))
     say("## Estimators: tcp error of each method on sim1-sim4 x A-D (seed 0)")
     say()
-    say(f"Scoring all 16 scenario-path pairs (16 simulations, 48 estimates) took **{t_score:.2f} s**.")
+    say(f"Scoring all 16 scenario-path pairs with the default estimators (16 simulations, 48 "
+        f"estimates) took **{t_score:.2f} s**. `ekf-bias` is not a default; it is in the table.")
     say()
     say("```")
     say(format_table(rows))
