@@ -34,10 +34,11 @@ def test_failure_leaves_an_existing_output_untouched(tmp_path):
 def test_interrupted_dataset_write_leaves_no_file(tmp_path, monkeypatch):
     ds = flexarm.simulate(flexarm.scenario("ideal", "A"))
 
-    def interrupted(self, *args, **kwargs):
+    def interrupted(ds, path):
+        path.write_bytes(b"CDF half of it")  # Ctrl-C in the middle of writing
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(type(ds), "to_netcdf", interrupted)
+    monkeypatch.setattr(flexarm.io, "_write_nc", interrupted)
     with pytest.raises(KeyboardInterrupt):
         write_dataset(ds, tmp_path / "run.nc")
     assert list(tmp_path.iterdir()) == []

@@ -174,10 +174,10 @@ def _netcdf_bytes(ds) -> bytes:  # noqa: ANN001
     """The dataset as NetCDF-4 bytes (built on a worker, written by the client)."""
     import tempfile
 
+    from .io import write_dataset
+
     with tempfile.TemporaryDirectory() as tmp:
-        f = Path(tmp) / "run.nc"
-        ds.to_netcdf(f, engine="netcdf4")
-        return f.read_bytes()
+        return write_dataset(ds, Path(tmp) / "run.nc").read_bytes()
 
 
 class _Directory:
