@@ -189,14 +189,13 @@ def estimator_input(ds, sc) -> EstimatorInput:  # noqa: ANN001 (xarray.Dataset, 
     EstimatorError
         The dataset was not produced by this scenario (name, path, seed or length differ).
     """
-    from .simulation import prepare
-
     for key, want in (("scenario", sc.name), ("path", sc.path.name), ("seed", sc.seed)):
         got = ds.attrs.get(key)
         if got != want:
             raise EstimatorError(f"dataset has {key} = {got!r} but the scenario has {want!r}")
-    prep = prepare(sc)
-    n = prep.sample.t.size
+    model = sc.complexity.apply(sc.ffw_robot)  # the controller's model, as simulate builds it
+    sample = sc.path.sample(model, sc.ts, limits=sc.limits)
+    n = sample.t.size
     if ds.sizes.get("t") != n:
         raise EstimatorError(f"dataset has {ds.sizes.get('t')} samples, the scenario {n}")
 
@@ -211,11 +210,11 @@ def estimator_input(ds, sc) -> EstimatorInput:  # noqa: ANN001 (xarray.Dataset, 
         tau_m=signal("tau_m"),
         qm_ref=signal("qm_ref"),
         tau_ffw=signal("tau_ffw"),
-        qa_ref=_frozen(prep.sample.qa[0], (n, 2)),
-        qa_ref_dot=_frozen(prep.sample.qa[1], (n, 2)),
-        qa_ref_ddot=_frozen(prep.sample.qa[2], (n, 2)),
+        qa_ref=_frozen(sample.qa[0], (n, 2)),
+        qa_ref_dot=_frozen(sample.qa[1], (n, 2)),
+        qa_ref_ddot=_frozen(sample.qa[2], (n, 2)),
         P_ref=signal("P_ref"),
-        model=prep.ffw_robot,
+        model=model,
         controller=sc.controller,
         noise=MeasurementNoise(),
         mounting=Mounting(),
