@@ -205,3 +205,14 @@ def test_mounting_validation(kwargs):
 def test_mounting_coerces():
     m = Mounting(r=[1, 2], dphi=1)
     assert m.r == (1.0, 2.0) and m.dphi == 1.0
+
+
+def test_mounting_given_as_pair_or_dict():
+    qa, qd, qdd = np.array([0.1, 0.2]), np.array([0.3, -0.2]), np.array([1.0, 2.0])
+    m = Mounting(r=(0.004, -0.005), dphi=0.03)
+    expected = specific_force(qa, qd, qdd, P0, m)
+    np.testing.assert_array_equal(specific_force(qa, qd, qdd, P0, ((0.004, -0.005), 0.03)), expected)
+    np.testing.assert_array_equal(specific_force(qa, qd, qdd, P0, {"r": (0.004, -0.005), "dphi": 0.03}), expected)
+    for bad in (5, {"rx": 1.0}, (1.0, 2.0, 3.0)):
+        with pytest.raises(ParameterError, match="mounting"):
+            specific_force(qa, qd, qdd, P0, bad)

@@ -72,8 +72,9 @@ def specific_force(
         Arm angles [rad], rates [rad/s] and accelerations [rad/s^2].
     params : RobotParameters
         Uses the link lengths and ``g``.
-    mounting : Mounting, optional
-        The sensor's true mounting; ``None`` is the nominal one (at the tcp, aligned with link 2).
+    mounting : Mounting or (r, dphi), optional
+        The sensor's true mounting: position offset ``r = (rx, rz)`` in {s} [m] and orientation
+        offset ``dphi`` [rad]; ``None`` is the nominal one (at the tcp, aligned with link 2).
 
     Returns
     -------
@@ -81,6 +82,7 @@ def specific_force(
         ``(acc_xs, acc_zs)`` [m/s^2].
     """
     qa, qa_dot, qa_ddot = (np.asarray(v, dtype=float) for v in (qa, qa_dot, qa_ddot))
+    mounting = _as_mounting(mounting)
     J = kinematics.jacobian(qa, params)
     a = np.einsum("...ij,...j->...i", J, qa_ddot) + kinematics.jdot_qadot(qa, qa_dot, params)
     phi = qa[..., 0] + qa[..., 1]
@@ -98,3 +100,19 @@ def specific_force(
     if mounting is not None:
         phi = phi + mounting.dphi
     return np.einsum("...ij,...j->...i", rotation(phi), a)
+
+
+def _as_mounting(mounting: Mounting | tuple | dict | None) -> Mounting | None:
+    """A :class:`Mounting` from itself, a pair ``(r, dphi)`` or a dict of its fields."""
+    if mounting is None or isinstance(mounting, Mounting):
+        return mounting
+    try:
+        if isinstance(mounting, dict):
+            return Mounting(**mounting)
+        r, dphi = mounting
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"mounting = {mounting!r}: must be a Mounting, a pair (r, dphi) or a dict with keys r, dphi"
+        ) from None
+    return Mounting(r=r, dphi=dphi)
+
