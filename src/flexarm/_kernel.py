@@ -89,13 +89,6 @@ def spring(dq: float, p: np.ndarray, i: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def spring_slope(dq: float, p: np.ndarray, i: int) -> float:
-    if abs(dq) <= p[PSI, i]:
-        return p[K_LOW, i] + 3.0 * p[K3, i] * dq * dq
-    return p[K_HIGH, i]
-
-
-@njit(cache=True, inline="always")
 def _sech(x: float) -> float:
     e = math.exp(-abs(x))
     return 2.0 * e / (1.0 + e * e)
