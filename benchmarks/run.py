@@ -419,12 +419,13 @@ def section_length(readme: list[str]) -> list[str]:
 
 
 #: Packages a `flexarm run` to a .nc file should not need to import.
-HEAVY_IMPORTS = ("dask", "dask.array", "dask.dataframe", "distributed", "matplotlib", "scipy.io", "scipy.integrate", "pandas")
+HEAVY_IMPORTS = ("dask", "dask.array", "dask.dataframe", "distributed", "matplotlib", "scipy.io", "scipy.integrate",
+                 "scipy.optimize", "scipy.signal", "flexarm.estimators", "flexarm.learning", "flexarm.batch", "pandas")
 
 #: The steps of a `flexarm run` to .nc, timed one by one in a fresh process (argv: the output
 #: file): the imports in dependency order (each line the modules the earlier ones did not bring),
 #: numba's target (its typing and lowering registries, loaded on the first call of any compiled
-#: function, cached or not), the run (its kernels loaded from numba's disk cache), the write and
+#: function, cached or not; they import scipy.linalg, timed before them), the run (its kernels loaded from numba's disk cache), the write and
 #: the printed figures; a warm simulate for comparison; then the heavy packages imported.
 _RUN_STEPS = """
 import sys, time
@@ -443,9 +444,11 @@ import xarray
 lap("import xarray (pandas)")
 import flexarm.cli
 lap("import flexarm and its command line")
+import scipy.linalg.cython_blas
+lap("scipy.linalg, imported by numba's registries to check for BLAS (numba.np.linalg.ensure_blas)")
 from numba.core.registry import cpu_target
 cpu_target.target_context.refresh()
-lap("numba's target: typing and lowering registries (numba imports scipy.linalg for BLAS)")
+lap("numba's target: typing and lowering registries")
 from flexarm import io, metrics, scenario, simulate
 sc = scenario("sim1", "A")
 ds = simulate(sc)

@@ -142,16 +142,6 @@ def test_format_overrides_extension(tmp_path, capsys, expected):
     np.testing.assert_array_equal(loadmat(out)["P"], expected["P"].values)
 
 
-@pytest.mark.parametrize("suffix", ["nc", "mat", "csv"])
-def test_run_imports_no_dask(tmp_path, suffix):
-    """A run (to any format) needs neither dask nor distributed: importing them costs ~0.5 s of the command."""
-    code = ("import sys; from flexarm.cli import main; status = main(sys.argv[1:]); "
-            "print(status, [m for m in ('dask', 'distributed', 'matplotlib') if m in sys.modules])")
-    out = subprocess.run([sys.executable, "-c", code, "run", "--scenario", "sim1", "--path", "A", "--out",
-                          str(tmp_path / f"r.{suffix}")], capture_output=True, text=True, timeout=300)
-    assert out.stdout.strip().splitlines()[-1] == "0 []", out
-
-
 def test_run_params_and_ts(tmp_path, capsys, expected):
     params = tmp_path / "p.toml"
     params.write_text("[robot]\nk_low = [3.3e5, 1.6e5]\n\n[controller]\nKp = [12.0, 6.0]\n")
@@ -308,6 +298,27 @@ def test_help(capsys):
         assert fmt in out
     status, out, _ = run(["info", "--help"], capsys)
     assert status == 0 and "--params" in out
+
+
+def test_parser_of_one_command_is_that_of_all(capsys):
+    """main builds only the options of the command it runs (tests/test_imports.py): each
+    command's parser, and the top-level help, are the same as in the full parser."""
+    full = cli._parser()
+    commands = next(a for a in full._actions if isinstance(a, cli.argparse._SubParsersAction)).choices
+    for name, command in commands.items():
+        alone = cli._parser(name)
+        sub = next(a for a in alone._actions if isinstance(a, cli.argparse._SubParsersAction)).choices
+        assert sub[name].format_help() == command.format_help(), name
+        assert alone.format_help() == full.format_help()
+    status, out, _ = run(["--debug", "score", "--help"], capsys)
+    assert status == 0 and out == commands["score"].format_help()
+
+
+def test_command_word():
+    assert cli._command(["--debug", "batch", "--runs", "3"]) == "batch"
+    assert cli._command(["run", "--out", "info"]) == "run"
+    assert cli._command(["--", "ilc"]) == "ilc"
+    assert cli._command(["--version"]) is None and cli._command([]) is None
 
 
 def test_version(capsys):

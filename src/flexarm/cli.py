@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FlexarmError, FlexarmWarning, interruption
-from .schedulers import WORKER_TIMEOUT
 from .scenarios import MAX_SEED
 
 __all__ = ["main"]
@@ -335,7 +334,33 @@ def _cmd_ilc(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parser() -> argparse.ArgumentParser:
+def _scenario_options(p: argparse.ArgumentParser, *, config: bool = False, seed_help: str | None = None) -> None:
+    """The scenario options; with ``config`` also --config (then --scenario is optional)."""
+    p.add_argument("--scenario", required=not config, metavar="NAME",
+                   help="registered scenario: sim1, sim2, sim3, sim4 or ideal (see 'flexarm info')"
+                        + ("; or give --config" if config else ""))
+    if config:
+        p.add_argument("--config", type=Path, metavar="FILE.toml",
+                       help="scenario file with every setting (write one with 'flexarm info --toml'); "
+                            "--path, --seed, --params and --ts override it")
+    p.add_argument("--seed", type=_seed, default=None if config else 0, metavar="N",
+                   help=seed_help or "seed of the run's random streams, an integer >= 0 (default 0"
+                        + (", or the scenario file's)" if config else ")"))
+    p.add_argument("--params", type=Path, metavar="FILE.toml",
+                   help="TOML file with [robot] and/or [controller] values replacing the nominal ones")
+    p.add_argument("--ts", type=_positive_float, metavar="SECONDS",
+                   help="controller sample period in s (default 0.001)")
+
+
+def _parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser; with ``command``, only that command's options are built.
+
+    Every command is listed (for ``flexarm --help`` and a misspelt command), but the options of
+    ``score``, ``ilc`` and ``batch`` name the built-in estimators, the learning law's defaults
+    and the schedulers' timeout, whose modules import scipy.optimize and the process-pool
+    machinery: a ``flexarm run`` need not pay for them (the way pip builds only the command it
+    runs). None builds every command's options (the help pages, docs/cli.md).
+    """
     from . import __version__
 
     parser = _Parser(
@@ -346,26 +371,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    def common(p: argparse.ArgumentParser, *, config: bool = False, seed_help: str | None = None) -> None:
-        """The scenario options; with ``config`` also --config (then --scenario is optional)."""
-        p.add_argument("--scenario", required=not config, metavar="NAME",
-                       help="registered scenario: sim1, sim2, sim3, sim4 or ideal (see 'flexarm info')"
-                            + ("; or give --config" if config else ""))
-        if config:
-            p.add_argument("--config", type=Path, metavar="FILE.toml",
-                           help="scenario file with every setting (write one with 'flexarm info --toml'); "
-                                "--path, --seed, --params and --ts override it")
-        p.add_argument("--seed", type=_seed, default=None if config else 0, metavar="N",
-                       help=seed_help or "seed of the run's random streams, an integer >= 0 (default 0"
-                            + (", or the scenario file's)" if config else ")"))
-        p.add_argument("--params", type=Path, metavar="FILE.toml",
-                       help="TOML file with [robot] and/or [controller] values replacing the nominal ones")
-        p.add_argument("--ts", type=_positive_float, metavar="SECONDS",
-                       help="controller sample period in s (default 0.001)")
-
     run = sub.add_parser("run", help="simulate one scenario on one path and write its signals",
                          description="Simulate one scenario on one path; write the signals and print a summary.")
-    common(run, config=True)
+    _scenario_options(run, config=True)
     run.add_argument("--path", metavar="{A,B,C,D,FILE.csv}",
                      help="predefined path A-D, or a CSV file with columns t,x,z (s, m, m); "
                           "needed unless the scenario file gives one")
@@ -386,29 +394,9 @@ def _parser() -> argparse.ArgumentParser:
                     "and run index; model errors drawn per run within the scenario's range) and write "
                     "DIR/summary.csv. Restartable: the same command completes an interrupted study; "
                     "a larger --runs grows it, computing only the new runs.")
-    common(bat, config=True, seed_help="seed of the study, an integer >= 0 (default 0): each run's seeds are "
-                                       "spawned from it, its path and its index")
-    bat.add_argument("--path", required=True, metavar="A[,B,...]",
-                     help="comma-separated paths (A-D or CSV files); each gets --runs runs")
-    bat.add_argument("--runs", required=True, type=_count, metavar="N", help="runs per path, an integer >= 1")
-    bat.add_argument("--out", required=True, type=Path, metavar="DIR", help="study directory")
-    bat.add_argument("--scheduler", default="local", metavar="serial|local|ADDRESS",
-                     help="'serial' (in this process), 'local' (default: this process and --workers - 1 "
-                          "worker processes) or the address of a running Dask scheduler, e.g. tcp://host:8786")
-    bat.add_argument("--workers", type=_count, metavar="K",
-                     help="processes of the local scheduler, this one included (default: the machine's cores)")
-    bat.add_argument("--model-error", type=_ranges, metavar="NAME=RANGE[,...]",
-                     help="ranges of the relative model errors drawn per run, replacing the scenario's "
-                          "(e.g. k_low=0.2,k_high=0.2,f_c=0.5; names: d, k_low, k_high, psi, f_d, f_c, "
-                          "mu_k, beta, alpha, m)")
-    bat.add_argument("--keep-signals", action="store_true",
-                     help="also keep each run's signals as DIR/runs/<k>/<run>.nc (k: the path's place in --path, from 0)")
-    bat.add_argument("--worker-timeout", type=_positive_float, default=WORKER_TIMEOUT, metavar="SECONDS",
-                     help="stop (exit 1, finished runs kept) when a Dask cluster has had no worker for "
-                          f"this long (default {WORKER_TIMEOUT:g})")
-    bat.add_argument("--plot", type=Path, metavar="FILE.png",
-                     help="also draw the distribution (empirical CDF) of the runs' tcp errors per path")
     bat.set_defaults(func=_cmd_batch)
+    if command in (None, "batch"):
+        _batch_options(bat)
 
     info = sub.add_parser("info", help="print the parameter set and the scenario table, or a scenario file",
                           description="Print the parameter set (nominal or --params) and the registered "
@@ -454,13 +442,58 @@ def _parser() -> argparse.ArgumentParser:
                      help="samples per frame (default: real time at --fps, at most 150 frames)")
     ani.set_defaults(func=_cmd_animate)
 
-    from .estimators import DEFAULT_ESTIMATORS, DEFAULT_SCENARIOS, ESTIMATORS
-
     sco = sub.add_parser("score", help="score tool-position estimators against the simulated truth",
                          description="Simulate each scenario on each path and seed, run each estimator on what "
                                      "the controller knows and print the tcp error (RMSE and max) of its "
                                      "estimate against the true tcp position, and for estimators that report "
                                      "a covariance the mean NEES and the 95 % coverage (docs/estimators.md).")
+    sco.set_defaults(func=_cmd_score)
+    if command in (None, "score"):
+        _score_options(sco)
+    il = sub.add_parser(
+        "ilc", help="iterative learning control: learn reference corrections over repeated runs of a path",
+        description="Run a path again and again, each time with new noise; after each run estimate the tcp "
+                    "path with an estimator (from what the controller knows) and update corrections of the "
+                    "motor reference and feed-forward torque (plant-inversion ILC with a zero-phase Q filter). "
+                    "Prints the estimated and the true tcp error (RMS and max, mm) per iteration.")
+    il.set_defaults(func=_cmd_ilc)
+    if command in (None, "ilc"):
+        _ilc_options(il)
+    return parser
+
+
+def _batch_options(bat: argparse.ArgumentParser) -> None:
+    """The options of ``flexarm batch`` (the Dask timeout's default is the schedulers')."""
+    from .schedulers import WORKER_TIMEOUT
+
+    _scenario_options(bat, config=True, seed_help="seed of the study, an integer >= 0 (default 0): each run's "
+                                                  "seeds are spawned from it, its path and its index")
+    bat.add_argument("--path", required=True, metavar="A[,B,...]",
+                     help="comma-separated paths (A-D or CSV files); each gets --runs runs")
+    bat.add_argument("--runs", required=True, type=_count, metavar="N", help="runs per path, an integer >= 1")
+    bat.add_argument("--out", required=True, type=Path, metavar="DIR", help="study directory")
+    bat.add_argument("--scheduler", default="local", metavar="serial|local|ADDRESS",
+                     help="'serial' (in this process), 'local' (default: this process and --workers - 1 "
+                          "worker processes) or the address of a running Dask scheduler, e.g. tcp://host:8786")
+    bat.add_argument("--workers", type=_count, metavar="K",
+                     help="processes of the local scheduler, this one included (default: the machine's cores)")
+    bat.add_argument("--model-error", type=_ranges, metavar="NAME=RANGE[,...]",
+                     help="ranges of the relative model errors drawn per run, replacing the scenario's "
+                          "(e.g. k_low=0.2,k_high=0.2,f_c=0.5; names: d, k_low, k_high, psi, f_d, f_c, "
+                          "mu_k, beta, alpha, m)")
+    bat.add_argument("--keep-signals", action="store_true",
+                     help="also keep each run's signals as DIR/runs/<k>/<run>.nc (k: the path's place in --path, from 0)")
+    bat.add_argument("--worker-timeout", type=_positive_float, default=WORKER_TIMEOUT, metavar="SECONDS",
+                     help="stop (exit 1, finished runs kept) when a Dask cluster has had no worker for "
+                          f"this long (default {WORKER_TIMEOUT:g})")
+    bat.add_argument("--plot", type=Path, metavar="FILE.png",
+                     help="also draw the distribution (empirical CDF) of the runs' tcp errors per path")
+
+
+def _score_options(sco: argparse.ArgumentParser) -> None:
+    """The options of ``flexarm score`` (they name the built-in estimators)."""
+    from .estimators import DEFAULT_ESTIMATORS, DEFAULT_SCENARIOS, ESTIMATORS
+
     sco.add_argument("--estimators", default=",".join(DEFAULT_ESTIMATORS), metavar="NAME[,...]",
                      help=f"comma-separated estimators: the built-ins {', '.join(ESTIMATORS)}; 'all' for "
                           "every built-in; or module:callable (a user's function f(EstimatorInput) -> "
@@ -486,18 +519,14 @@ def _parser() -> argparse.ArgumentParser:
                           "pays off for many seeds or the learners ekf-fit, rts-fit)")
     sco.add_argument("--workers", type=_count, metavar="K",
                      help="processes of the local scheduler, this one included (default: the machine's cores)")
-    sco.set_defaults(func=_cmd_score)
 
+
+def _ilc_options(il: argparse.ArgumentParser) -> None:
+    """The options of ``flexarm ilc`` (they give the learning law's defaults)."""
     from .learning import COLUMNS, LearningLaw
 
     default_law = LearningLaw()
-    il = sub.add_parser(
-        "ilc", help="iterative learning control: learn reference corrections over repeated runs of a path",
-        description="Run a path again and again, each time with new noise; after each run estimate the tcp "
-                    "path with an estimator (from what the controller knows) and update corrections of the "
-                    "motor reference and feed-forward torque (plant-inversion ILC with a zero-phase Q filter). "
-                    "Prints the estimated and the true tcp error (RMS and max, mm) per iteration.")
-    common(il, config=True)
+    _scenario_options(il, config=True)
     il.add_argument("--path", metavar="{A,B,C,D,FILE.csv}",
                     help="predefined path A-D, or a CSV file with columns t,x,z (s, m, m); "
                          "needed unless the scenario file gives one")
@@ -517,8 +546,6 @@ def _parser() -> argparse.ArgumentParser:
                          "(motor reference only: the P-type baseline, stable only with --cutoff 10 or lower)")
     il.add_argument("--out", type=Path, metavar="TABLE.csv", help="also write the table as CSV: " + ",".join(COLUMNS))
     il.add_argument("--plot", type=Path, metavar="FILE.png", help="also draw the error per iteration")
-    il.set_defaults(func=_cmd_ilc)
-    return parser
 
 
 class _Parser(argparse.ArgumentParser):
@@ -590,6 +617,12 @@ def _quiet_dask(args: argparse.Namespace) -> Iterator[None]:
             logging.getLogger(name).setLevel(level)
 
 
+def _command(argv: Sequence[str]) -> str | None:
+    """The command named in ``argv``: its first word not an option (the options before it,
+    --debug, --version and --help, take no value); None without one."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``flexarm`` command; returns the exit status.
 
@@ -597,7 +630,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     cluster that failed, or the system refusing (no space left, ...); 130 Ctrl-C; 128 + N
     signal N (SIGTERM, SIGHUP). Interrupted or terminated, no partial output is left behind.
     """
-    parser = _parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = _parser(_command(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or an option refused by the parser

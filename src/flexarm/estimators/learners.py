@@ -27,7 +27,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .. import kinematics
 from ..errors import EstimatorError, ParameterError
@@ -177,6 +176,8 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     EstimatorError
         Unknown or repeated groups, or the filter diverges on the controller's own model.
     """
+    from scipy.optimize import least_squares  # imported here: it takes longer to import than flexarm
+
     names = _factor_names(tuple(parameters) + tuple(extension))
     n_base = 2 * len(tuple(parameters))
     nz = noise if noise is not None else ekf_noise(inp, calibrating=True)
