@@ -621,3 +621,19 @@ def test_chunks_cover_every_item_once_and_shrink(n, slots):
     assert all(1 <= k <= RUNS_PER_TASK for k in sizes) and sizes == sorted(sizes, reverse=True)
     if n >= 8 * slots * RUNS_PER_TASK:
         assert sizes[0] == RUNS_PER_TASK and sizes[-1] == 1  # large tasks first, single runs last
+
+
+def _item_pid(item: int) -> tuple[int, int]:
+    time.sleep(0.005)
+    return item, os.getpid()
+
+
+@settings(max_examples=3, deadline=None)
+@given(n=st.integers(20, 80))
+def test_local_pool_takes_items_from_both_ends(n):
+    """The workers take chunks from the front, this process single items from the back (and
+    the first item, before the workers start): each set is one contiguous block, every item done once."""
+    done = list(map_runs(_item_pid, range(n), scheduler="local", workers=2))
+    assert sorted(item for item, _ in done) == list(range(n))
+    here = sorted(item for item, pid in done if pid == os.getpid())
+    assert here[0] == 0 and len(here) > 1 and here[1:] == list(range(here[1], n))

@@ -12,8 +12,8 @@
     the workers are then forked from this process, starting with flexarm imported and its
     kernels in memory (a few ms) instead of importing numba, xarray and flexarm afresh (~1-2 s
     of CPU each, on the very cores the study runs on). This process keeps computing beside the
-    workers, taking the smallest chunks from the end of the queue, so no core waits and the
-    start-up is hidden. A worker that dies is replaced and its chunks computed again.
+    workers, taking single items from the end of the queue while they take chunks from its
+    front, sized as they are taken, so no core waits and all finish within a run or two. A worker that dies is replaced and its chunks computed again.
 an address (``"tcp://host:8786"``)
     A running Dask scheduler (``dask.distributed``). The first item runs here, the others on
     the cluster's workers; a cluster without workers for ``worker_timeout`` seconds, a lost
@@ -254,43 +254,47 @@ class _LocalPool:
     def map(self, fn: Callable[[Any], Any], payload: bytes, items: list[Any]) -> Iterator[Any]:
         self._restart()
         try:
-            yield from self._share(fn, payload, deque(_chunks(items, self.n + 1)))
+            yield from self._share(fn, payload, deque(items))
         except BaseException:  # an error, Ctrl-C, or the consumer gone: stop the workers now
             _stop(self.pool, kill=True)
             raise
         _stop(self.pool, kill=False)
 
-    def _share(self, fn: Callable[[Any], Any], payload: bytes, queue: deque) -> Iterator[Any]:
-        """The workers take chunks from the front of the queue, this process from the back."""
+    def _share(self, fn: Callable[[Any], Any], payload: bytes, items: deque) -> Iterator[Any]:
+        """The workers take chunks from the front of ``items``, each sized when it is taken
+        (:func:`_chunk_size` of what is left), so that the last are single items; this process
+        takes single items from the back, looking after the workers between them. Each worker
+        holds at most two chunks (one running, one queued), so that none waits for this process
+        and, when the items run out, what the workers still hold is a run or two."""
         pending: dict[Future, list[Any]] = {}
         breaks = 0
-        while queue or pending:
+        while items or pending:
             broken = False
-            while queue and len(pending) < 2 * self.n and not broken:
-                chunk = queue.popleft()
+            while items and len(pending) < 2 * self.n and not broken:
+                chunk = [items.popleft() for _ in range(_chunk_size(len(items), self.n + 1))]
                 try:
                     pending[self.pool.submit(run_chunk, payload, self.error, chunk)] = chunk
                 except BrokenProcessPool:
-                    queue.appendleft(chunk)
+                    items.extendleft(reversed(chunk))
                     broken = True
             for fut in [f for f in pending if f.done()]:
                 chunk = pending.pop(fut)
                 try:
                     yield from fut.result()
                 except BrokenProcessPool:
-                    queue.appendleft(chunk)
+                    items.extendleft(reversed(chunk))
                     broken = True
             if broken:  # a worker died: its chunks, and all pending, computed again by a new pool
                 breaks += 1
                 if breaks > _MAX_POOL_BREAKS:
                     raise ClusterError(f"local worker processes died {breaks} times (killed, or out of "
                                        "memory); the finished runs are recorded")
-                queue.extendleft(reversed(list(pending.values())))
+                for chunk in reversed(list(pending.values())):
+                    items.extendleft(reversed(chunk))
                 pending.clear()
                 self._restart()
-            elif queue:  # this process's share: the last (smallest) chunk
-                for item in queue.pop():
-                    yield fn(item)
+            elif items:  # this process's share: one item from the back
+                yield fn(items.pop())
             elif pending:
                 wait(pending, return_when=FIRST_COMPLETED)
 
@@ -318,12 +322,19 @@ def _stop(pool: ProcessPoolExecutor, *, kill: bool) -> None:
     pool.shutdown(wait=True)
 
 
+def _chunk_size(remaining: int, slots: int) -> int:
+    """Items of the next task when ``remaining`` are left for ``slots`` processes: a quarter
+    of each one's share (guided self-scheduling), at most :data:`RUNS_PER_TASK`, at least 1,
+    so that tasks shrink towards the end and the processes finish together."""
+    return max(1, min(RUNS_PER_TASK, remaining // (4 * slots)))
+
+
 def _chunks(items: list[Any], slots: int) -> list[list[Any]]:
-    """Tasks of up to :data:`RUNS_PER_TASK` items, shrinking towards the end (guided
-    self-scheduling: a quarter of what is left per slot), so that the workers finish together."""
+    """``items`` cut into tasks of :func:`_chunk_size` (for a Dask cluster, which takes them all
+    at once)."""
     chunks, i = [], 0
     while i < len(items):
-        size = max(1, min(RUNS_PER_TASK, (len(items) - i) // (4 * slots)))
+        size = _chunk_size(len(items) - i, slots)
         chunks.append(items[i : i + size])
         i += size
     return chunks
