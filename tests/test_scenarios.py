@@ -229,6 +229,26 @@ def test_summary_is_plain_data():
     assert s["model_error"]["k_low"] == 0.2
 
 
+def test_settings_json_is_kept_per_scenario():
+    """The settings attribute is computed once per scenario, and a changed copy has its own."""
+    import dataclasses
+    import json
+    import pickle
+
+    sc = scenario("sim2", "B", seed=7)
+    assert json.loads(sc.settings_json) == sc.summary()
+    assert sc.settings_json is sc.settings_json
+    for other in (sc.replace(seed=8, drift=(0.3, 0.1)), dataclasses.replace(sc, seed=8, drift=(0.3, 0.1))):
+        settings = json.loads(other.settings_json)
+        assert settings["seed"] == 8 and settings["drift"] == [0.3, 0.1] and settings == other.summary()
+    assert json.loads(sc.settings_json)["seed"] == 7
+    copy = pickle.loads(pickle.dumps(sc))
+    assert copy == sc and copy.settings_json == sc.settings_json
+    on_a = dataclasses.replace(sc, path=paths.predefined("A"))
+    assert simulate(on_a).attrs["settings"] == json.dumps(on_a.summary(), sort_keys=True)
+    assert json.loads(simulate(on_a).attrs["settings"])["path"] == "A"
+
+
 def test_scenario_requires_path_object():
     with pytest.raises(ScenarioError, match="path"):
         Scenario("custom", "A")  # type: ignore[arg-type]

@@ -14,6 +14,8 @@ entry's settings never change under the same version.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import math
 import numbers
 import types
@@ -159,6 +161,15 @@ class Scenario:
         from .scenariofile import scenario_data
 
         return scenario_data(self)
+
+    @functools.cached_property
+    def settings_json(self) -> str:
+        """:meth:`summary` as JSON, keys sorted: the ``settings`` attribute of every run's output.
+
+        Computed on first use and kept (the scenario is immutable; a changed copy from
+        :meth:`replace` or :func:`dataclasses.replace` computes its own).
+        """
+        return json.dumps(self.summary(), sort_keys=True)
 
     def to_toml(self) -> str:
         """The scenario as a complete, commented scenario file (TOML; docs/formats.md).

@@ -9,7 +9,6 @@ loop of this module) -> sensors and signals as an ``xarray.Dataset`` (docs/model
 from __future__ import annotations
 
 import functools
-import json
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -428,7 +427,7 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "ts": sc.ts,
         "controller": controller,
         "flexarm_version": __version__,
-        "settings": json.dumps(sc.summary(), sort_keys=True),
+        "settings": sc.settings_json,
     }
     return xr.Dataset(data_vars, coords=_coordinates(t), attrs=attrs)
 
