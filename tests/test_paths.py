@@ -617,3 +617,32 @@ def test_random_squares(cx, cz, side, steps):
     assert_kinematics_consistent(s, atol=1e-11)
     for k in range(1, 5):
         assert np.abs(s.qa[k, [0, -1]]).max() < 1e-9
+
+
+# -- the compiled line segment against its readable jet ----------------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    start=st.tuples(st.floats(0.5, 2.0), st.floats(-0.5, 1.5)),
+    end=st.tuples(st.floats(0.5, 2.0), st.floats(-0.5, 1.5)),
+    duration=st.floats(0.01, 20.0),
+    t0=st.floats(0.0, 100.0),
+    n=st.integers(1, 300),
+)
+def test_line_coefficients_equal_the_jet(start, end, duration, t0, n):
+    """The compiled line (engine "compiled") does the jet's operations in its order: equal to the bit,
+    before, inside and past the segment (the time law clips)."""
+    line = paths._Line(start, end, duration)
+    t = t0 + np.linspace(-0.1 * duration, 1.1 * duration, n)
+    out = np.full((n, 2, paths.ORDER + 1), np.nan)
+    line.coefficients(t, t0, out)
+    np.testing.assert_array_equal(out, line.jet(t - t0).c)
+
+
+def test_compiled_and_reference_path_jets_equal():
+    """Path A (holds and lines) and path B (a loop) sampled by either engine: the same bits."""
+    for name in ("A", "B"):
+        p = predefined(name)
+        t = np.arange(int(p.duration / TS) + 1) * TS
+        np.testing.assert_array_equal(p._jet(t, "compiled").c, p._jet(t, "reference").c)

@@ -24,6 +24,7 @@ from pathlib import Path as FilePath
 from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
+from numba import njit
 from numpy.polynomial import Polynomial
 
 from . import _kernel, kinematics
@@ -53,6 +54,9 @@ ORDER = 4
 _LAW = Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
 #: Coefficients of the law's derivatives 0..ORDER, one row each, in increasing powers.
 _LAW_COEF = np.array([np.pad(c, (0, _LAW.degree() + 1 - c.size)) for c in (_LAW.deriv(k).coef for k in range(ORDER + 1))])
+
+#: ``1 / k!``, k = 0..ORDER: a jet's coefficients from derivatives (:meth:`flexarm._jet.Jet.from_derivatives`).
+_INV_FACTORIAL = np.array([1.0 / math.factorial(k) for k in range(ORDER + 1)])
 
 #: Hold still before and after the motion of the predefined paths [s] (docs/model.md section 6).
 HOLD_BEFORE, HOLD_AFTER = 0.2, 0.5
@@ -116,6 +120,32 @@ def time_law(tau: np.ndarray, duration: float) -> np.ndarray:
     return out
 
 
+@njit(cache=True, nogil=True)
+def _line_coefficients(t: np.ndarray, t0: float, duration: float, a: np.ndarray, b: np.ndarray,
+                       law: np.ndarray, duration_powers: np.ndarray, inv_factorial: np.ndarray,
+                       out: np.ndarray) -> None:
+    """:meth:`_Line.jet` compiled, written into ``out``: the same operations in the same order.
+
+    ``t`` (n,) are the sample times [s] of the segment that starts at ``t0`` [s]; ``a``, ``b``
+    its end points [m]; ``law`` is :data:`_LAW_COEF`, ``duration_powers`` ``duration ** k`` and
+    ``inv_factorial`` ``1 / k!`` for ``k = 0..ORDER``. ``out`` (n, 2, ORDER + 1) receives the
+    normalised Taylor coefficients of the tcp position [m/s^k].
+    """
+    n_coef = law.shape[1]
+    for i in range(t.size):
+        tau = min(max((t[i] - t0) / duration, 0.0), 1.0)
+        for k in range(law.shape[0]):
+            s = 0.0
+            for j in range(n_coef - 1, -1, -1):  # Horner, as time_law
+                s = s * tau + law[k, j]
+            s = s / duration_powers[k]
+            for axis in range(2):
+                d = s * (b[axis] - a[axis])
+                if k == 0:
+                    d += a[axis]
+                out[i, axis, k] = d * inv_factorial[k]
+
+
 # -- segments ---------------------------------------------------------------------------------
 # A segment maps sample times (inside it) to a Jet of shape (n, 2) in its path's space.
 
@@ -126,9 +156,9 @@ class _Hold:
     duration: float
 
     def jet(self, t: np.ndarray) -> Jet:
-        d = np.zeros((ORDER + 1, t.size, 2))
-        d[0] = self.point
-        return Jet.from_derivatives(d)
+        c = np.zeros((t.size, 2, ORDER + 1))
+        c[..., 0] = self.point
+        return Jet(c)
 
 
 @dataclass(frozen=True)
@@ -143,6 +173,11 @@ class _Line:
         d = s[..., None] * (b - a)
         d[0] += a
         return Jet.from_derivatives(d)
+
+    def coefficients(self, t: np.ndarray, t0: float, out: np.ndarray) -> None:
+        """The coefficients of :meth:`jet` at ``t - t0``, equal to the bit, compiled into ``out`` (n, 2, ORDER + 1)."""
+        _line_coefficients(t, t0, self.duration, np.asarray(self.start), np.asarray(self.end), _LAW_COEF,
+                           self.duration ** np.arange(ORDER + 1), _INV_FACTORIAL, out)
 
 
 @dataclass(frozen=True)
@@ -253,7 +288,7 @@ class Path:
                 f"more than the {MAX_SAMPLES} accepted"
             )
         t = np.arange(n) * ts
-        jet = self._jet(t)
+        jet = self._jet(t, engine)
         if self.space == "joint":
             qa = jet
             P = kinematics.forward(qa, params)
@@ -267,7 +302,8 @@ class Path:
         self._check_limits(sample, limits)
         return sample
 
-    def _jet(self, t: np.ndarray) -> Jet:
+    def _jet(self, t: np.ndarray, engine: str = "compiled") -> Jet:
+        """The segments' jets at the sample times ``t`` (a line's compiled unless ``engine == "reference"``)."""
         c = np.empty((t.size, 2, ORDER + 1))
         start = 0.0
         for i, seg in enumerate(self.segments):
@@ -276,7 +312,9 @@ class Path:
             # t is increasing: the segment's samples t >= start and t < end (<= end for the last)
             lo = np.searchsorted(t, start, "left")
             hi = np.searchsorted(t, end + 1e-12, "right") if last else np.searchsorted(t, end, "left")
-            if hi > lo:
+            if hi > lo and engine == "compiled" and isinstance(seg, _Line):
+                seg.coefficients(t[lo:hi], start, c[lo:hi])
+            elif hi > lo:
                 c[lo:hi] = seg.jet(t[lo:hi] - start).c
             start = end
         return Jet(c)
