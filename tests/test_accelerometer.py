@@ -216,3 +216,42 @@ def test_mounting_given_as_pair_or_dict():
     for bad in (5, {"rx": 1.0}, (1.0, 2.0, 3.0)):
         with pytest.raises(ParameterError, match="mounting"):
             specific_force(qa, qd, qdd, P0, bad)
+
+
+# -- the compiled record (the dataset's) against the readable functions ---------------------------------
+
+
+def _libm_trig(x: np.ndarray) -> bool:
+    """Whether NumPy's sine and cosine of x are the C library's, which the compiled code calls."""
+    import math
+
+    return all(np.sin(v) == math.sin(v) and np.cos(v) == math.cos(v) for v in x.ravel())
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    r=st.sampled_from([(0.0, 0.0), (0.004, -0.005), (-0.02, 0.0), (0.0, 0.01)]),
+    dphi=st.sampled_from([0.0, 0.0349, -0.2]),
+)
+def test_sensor_record_equals_the_reference(seed, r, dphi):
+    """_kernel.sensor_record (what simulate records) against kinematics.forward and specific_force: the
+    same operations in the same order, so equal to the bit where the trigonometric functions agree."""
+    from flexarm import _kernel
+
+    rng = np.random.default_rng(seed)
+    n = 50
+    qa = rng.uniform(-np.pi, np.pi, (n, 2))
+    qa_dot, qa_ddot = rng.normal(0.0, 3.0, (n, 2)), rng.normal(0.0, 50.0, (n, 2))
+    mounting = Mounting(r, dphi)
+    P, acc, acc_mount = _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(P0),
+                                              _kernel.pack_sensor(mounting, G))
+    expected = (kinematics.forward(qa, P0), specific_force(qa, qa_dot, qa_ddot, P0),
+                specific_force(qa, qa_dot, qa_ddot, P0, mounting))
+    phi = qa[:, 0] + qa[:, 1]
+    exact = _libm_trig(np.concatenate((qa[:, 0], phi, phi + dphi)))
+    for got, want in zip((P, acc, acc_mount), expected):
+        if exact:
+            np.testing.assert_array_equal(got, want)
+        else:
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-12)

@@ -752,23 +752,79 @@ def pack_sensor(mounting, g: float) -> np.ndarray:  # noqa: ANN001
 @njit(cache=True, inline="always")
 def _specific_force(x, a1: float, a2: float, p, s):  # noqa: ANN001, ANN202
     """accelerometer.specific_force at the true mounting (``s``) of the state x with arm accelerations a1, a2."""
-    l1, l2 = _at(p, L, 0), _at(p, L, 1)
-    s1, c1 = math.sin(x[0]), math.cos(x[0])
     phi = x[0] + x[1]
-    s12, c12 = math.sin(phi), math.cos(phi)
+    return _specific_force_at(x, a1, a2, math.sin(x[0]), math.cos(x[0]), phi, math.sin(phi), math.cos(phi), p, s)
+
+
+@njit(cache=True, inline="always")
+def _specific_force_at(x, a1: float, a2: float, s1: float, c1: float, phi: float, s12: float, c12: float,  # noqa: ANN001, ANN202
+                       p, s):
+    """:func:`_specific_force` given the sines and cosines of ``qa1`` and ``phi = qa1 + qa2``.
+
+    The operations of accelerometer.specific_force in its order (``J qa''``, then ``+ J' qa'``,
+    the mounting's terms, ``+ G_b``, the rotation), so that the two agree to the bit.
+    """
+    l1, l2 = _at(p, L, 0), _at(p, L, 1)
     w1, w = x[4], x[4] + x[5]
     # P'' = J qa'' + J' qa'
-    ax = (l1 * c1 - l2 * s12) * a1 - l2 * s12 * a2 - l1 * s1 * w1 * w1 - l2 * c12 * w * w
-    az = (-l1 * s1 - l2 * c12) * a1 - l2 * c12 * a2 - l1 * c1 * w1 * w1 + l2 * s12 * w * w
+    ax = ((l1 * c1 - l2 * s12) * a1 - l2 * s12 * a2) + (-l1 * s1 * (w1 * w1) - l2 * c12 * (w * w))
+    az = ((-l1 * s1 - l2 * c12) * a1 - l2 * c12 * a2) + (-l1 * c1 * (w1 * w1) + l2 * s12 * (w * w))
     rx, rz = s[S_RX], s[S_RZ]
     if rx != 0.0 or rz != 0.0:  # the sensor point P + R(phi)^T r: tangential and centripetal terms
         alpha = a1 + a2
-        ax += alpha * (-s12 * rx + c12 * rz) - w * w * (c12 * rx + s12 * rz)
-        az += alpha * (-c12 * rx - s12 * rz) - w * w * (-s12 * rx + c12 * rz)
-    az += s[S_G]
-    ph = phi + s[S_DPHI]
-    cp, sp = math.cos(ph), math.sin(ph)
+        ax = ax + alpha * (-s12 * rx + c12 * rz) - (w * w) * (c12 * rx + s12 * rz)
+        az = az + alpha * (-c12 * rx - s12 * rz) - (w * w) * (-s12 * rx + c12 * rz)
+    ax, az = ax + 0.0, az + s[S_G]  # + G_b = (0, g), as the reference adds it (-0.0 + 0.0 is 0.0)
+    if s[S_DPHI] == 0.0:
+        sp, cp = s12, c12
+    else:
+        ph = phi + s[S_DPHI]
+        sp, cp = math.sin(ph), math.cos(ph)
     return cp * ax - sp * az, sp * ax + cp * az
+
+
+@njit(cache=True, nogil=True)
+def sensor_record(qa: np.ndarray, qa_dot: np.ndarray, qa_ddot: np.ndarray, p: np.ndarray, s: np.ndarray):  # noqa: ANN201
+    """The tcp position and the accelerometer's specific force along a record, at the nominal and the true mounting.
+
+    kinematics.forward and accelerometer.specific_force (nominal, and at the mounting ``s``),
+    equal to them to the bit, with one sine and cosine of ``qa1`` and ``qa1 + qa2`` per sample.
+
+    Parameters
+    ----------
+    qa, qa_dot, qa_ddot : ndarray, shape (n, 2)
+        Arm angles [rad], rates [rad/s] and accelerations [rad/s^2].
+    p : ndarray
+        The packed robot (:func:`pack_robot`).
+    s : ndarray, shape (N_SENSOR,)
+        The true mounting and gravity (:func:`pack_sensor`).
+
+    Returns
+    -------
+    P : ndarray, shape (n, 2)
+        Tcp position in {b} [m].
+    acc, acc_mount : ndarray, shape (n, 2)
+        Specific force at the nominal sensor point in the nominal {s}, and at the true mounting
+        in its true frame [m/s^2]; ``acc_mount`` shares ``acc``'s memory when ``s`` is the nominal mounting.
+    """
+    pt = _robot_values(p)
+    l1, l2 = _at(pt, L, 0), _at(pt, L, 1)
+    nominal = np.zeros(N_SENSOR)
+    nominal[S_G] = s[S_G]
+    mounted = s[S_RX] != 0.0 or s[S_RZ] != 0.0 or s[S_DPHI] != 0.0
+    n = qa.shape[0]
+    tcp, acc = np.empty((n, 2)), np.empty((n, 2))
+    acc_mount = np.empty((n, 2)) if mounted else acc
+    for k in range(n):
+        x = (qa[k, 0], qa[k, 1], 0.0, 0.0, qa_dot[k, 0], qa_dot[k, 1], 0.0, 0.0)
+        phi = x[0] + x[1]
+        s1, c1, s12, c12 = math.sin(x[0]), math.cos(x[0]), math.sin(phi), math.cos(phi)
+        tcp[k, 0], tcp[k, 1] = l1 * s1 + l2 * c12, l1 * c1 - l2 * s12
+        acc[k, 0], acc[k, 1] = _specific_force_at(x, qa_ddot[k, 0], qa_ddot[k, 1], s1, c1, phi, s12, c12, pt, nominal)
+        if mounted:
+            acc_mount[k, 0], acc_mount[k, 1] = _specific_force_at(x, qa_ddot[k, 0], qa_ddot[k, 1], s1, c1, phi, s12,
+                                                                  c12, pt, s)
+    return tcp, acc, acc_mount
 
 
 @njit(cache=True)

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from . import __version__, _kernel, accelerometer, dynamics, kinematics
+from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
 from .errors import ParameterError, ScenarioError, SimulationError
@@ -374,18 +374,16 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
              tau_chirp, controller: str = BUILT_IN) -> xr.Dataset:
     """The run's signals from the closed loop's record: its rows QA ... TAU_CHIRP (flexarm._kernel), in order."""
     sc, robot = prep.scenario, prep.robot
-    acc = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot)
-    if sc.mounting is None:
-        acc_true_mount = acc
-    else:
-        acc_true_mount = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot, sc.mounting)
+    # kinematics.forward and accelerometer.specific_force, compiled (equal to the bit)
+    tcp, acc, acc_true_mount = _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
+                                                     _kernel.pack_sensor(sc.mounting, robot.g))
     t = prep.sample.t
     off = np.zeros((t.size, 2))  # the ground truth of an effect that is off
     acc_offset = np.full((t.size, 2), sc.drift) + prep.acc_drift  # the drift and its walk
     acc_meas = acc_true_mount + acc_offset + prep.acc_noise
     values = {
         "P_ref": prep.sample.P[0],
-        "P": kinematics.forward(qa, robot),
+        "P": tcp,
         "qa_ref": prep.sample.qa[0],
         "qa": qa,
         "qa_dot": qa_dot,
