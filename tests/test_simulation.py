@@ -569,3 +569,31 @@ def test_divergence_raises(engine):
     assert 0.0 < float(m.group(1)) < 0.1
     assert "sim1" in msg and "path A" in msg
     assert exc.value.exit_status == 1
+
+
+@pytest.mark.parametrize("case", ["sim2", "ideal with corrections"])
+def test_dataset_is_the_one_xarrays_constructor_builds(case):
+    """simulate assembles its dataset without xarray's constructor (Dataset._construct_direct, which
+    skips the merge of aligned variables): the same dataset, variable order and internal invariants
+    included, so a change of xarray's internals shows here."""
+    from flexarm.corrections import Corrections
+    from xarray.testing.assertions import _assert_internal_invariants
+
+    if case == "sim2":
+        ds = simulate(scenario("sim2", SHORT, seed=2))
+    else:
+        n = simulation.prepare(scenario("ideal", SHORT)).sample.t.size
+        ds = simulate(scenario("ideal", SHORT), corrections=Corrections(tau_ffw=np.full((n, 2), 0.01)))
+        assert {"qm_ref_correction", "tau_ffw_correction"} <= set(ds.data_vars)
+    _assert_internal_invariants(ds, check_default_indexes=True)
+    coords = xr.Coordinates({name: ds[name].variable.copy() for name in ds.coords},
+                            indexes={name: ds.xindexes[name] for name in ds.xindexes})
+    public = xr.Dataset({name: ds[name].variable.copy() for name in ds.data_vars}, coords=coords, attrs=dict(ds.attrs))
+    xr.testing.assert_identical(ds, public)
+    assert list(ds.variables) == list(public.variables) and dict(ds.sizes) == dict(public.sizes)
+    assert ds.sel(t=0.2, method="nearest")["P"].shape == (2,) and ds.isel(t=slice(5)).sizes["t"] == 5
+    # every dataset has its own variables: changing one leaves the next untouched
+    ds["joint"].attrs["note"] = "changed"
+    ds["t"].attrs["units"] = "ms"
+    again = simulate(scenario("ideal", SHORT))
+    assert "note" not in again["joint"].attrs and again["t"].attrs["units"] == "s"

@@ -408,13 +408,13 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
     # The signals are float64 NumPy arrays already: fastpath skips xarray's conversion, which
     # probes every array for a dask array and so imports dask.array (half a second of a
     # `flexarm run`) whenever dask is installed (xarray 2026.9, ``as_compatible_data``).
-    data_vars = {
+    variables = {
         name: xr.Variable(("t", dim), values[name], {"units": unit, "long_name": doc}, fastpath=True)
         for name, (dim, unit, doc) in SIGNALS.items()
     }
     if prep.corrections is not None:
         for name, (signal, unit, doc) in CORRECTION_SIGNALS.items():
-            data_vars[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
+            variables[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
                                           {"units": unit, "long_name": doc}, fastpath=True)
     attrs = {
         "title": f"flexarm simulation: scenario {sc.name}, path {sc.path.name}",
@@ -427,7 +427,15 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "flexarm_version": __version__,
         "settings": sc.settings_json,
     }
-    return xr.Dataset(data_vars, coords=_coordinates(t), attrs=attrs)
+    coords, indexes = _coordinates(t)
+    variables.update(coords)
+    dims = {"t": t.size, **{dim: len(labels) for dim, labels in COORDS.items()}}
+    # xarray's constructor merges and aligns its arguments, copying every variable twice (1 ms
+    # of a 13 ms simulate). These variables are new and aligned by construction (one time
+    # axis, the labels' indexes), so the dataset is assembled from them directly, as xarray's
+    # own operations assemble their results (Dataset._construct_direct). tests/test_simulation.py
+    # holds it identical to the constructor's dataset and to xarray's internal invariants.
+    return xr.Dataset._construct_direct(variables, set(coords), dims, attrs, indexes)
 
 
 @functools.cache
@@ -440,13 +448,13 @@ def _label_indexes() -> dict[str, xr.indexes.PandasIndex]:
     return indexes
 
 
-def _coordinates(t: np.ndarray) -> xr.Coordinates:
-    """The dimension coordinates with their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
+def _coordinates(t: np.ndarray) -> tuple[dict[str, xr.Variable], dict[str, xr.indexes.PandasIndex]]:
+    """The dimension coordinates and their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
 
-    Built from pandas indexes, which xarray takes as they are (from arrays it would probe them
-    for dask arrays, importing dask).
+    New variables for every dataset (a user may change their attributes), from pandas indexes,
+    which xarray takes as they are (from arrays it would probe them for dask arrays, importing dask).
     """
     indexes = {"t": xr.indexes.PandasIndex(pd.Index(t), "t"), **_label_indexes()}
     variables = {name: var for index in indexes.values() for name, var in index.create_variables().items()}
     variables["t"].attrs = {"units": "s", "long_name": "time"}
-    return xr.Coordinates(variables, indexes=indexes)
+    return variables, indexes
