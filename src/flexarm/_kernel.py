@@ -904,15 +904,18 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
     """Integrate the feed-forward's deflection ODE ``d dq' = -tau_arm - tau_s(dq)`` per damped joint.
 
     ``tau_arm`` between samples is the cubic Hermite interpolant of its values and rates at the
-    samples (exact to O(h^4)); each sample period takes ``n_sub`` RK4 steps.
+    samples (exact to O(h^4)); each sample period takes ``n_sub`` RK4 steps. At the samples,
+    ``dq'`` from the ODE and ``dq'' = -(tau_arm' + tau_s'(dq) dq') / d`` from differentiating it
+    (the slope ``tau_s'`` as dynamics.spring_stiffness).
 
     Returns
     -------
-    dq, dq_dot : ndarray, shape (n, 2)
+    ndarray, shape (3, n, 2)
+        ``dq``, ``dq'`` and ``dq''`` [rad/s^k]; zero in the column of an undamped joint.
     """
     n = tau.shape[0]
-    dq = np.zeros((n, 2))
-    dq_dot = np.zeros((n, 2))
+    out = np.zeros((3, n, 2))
+    dq, dq_dot, dq_ddot = out[0], out[1], out[2]
     h = ts / n_sub
     pt = _robot_values(p)
     # Hermite basis at the stage times (fractions s/n, (s + 1/2)/n, (s + 1)/n of the period)
@@ -960,7 +963,14 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
             if inv_d[i] != 0.0:
                 dq[k + 1, i] = y[i]
                 dq_dot[k + 1, i] = (-tau[k + 1, i] - spring(y[i], pt, i)) * inv_d[i]
-    return dq, dq_dot
+    for i in range(2):
+        if inv_d[i] != 0.0:
+            kl, k3, psi, kh, d = sp[0, i], sp[1, i], sp[2, i], sp[4, i], _at(pt, D, i)
+            for k in range(n):
+                yk = dq[k, i]
+                slope = kl + 3.0 * k3 * (yk * yk) if abs(yk) <= psi else kh + 0.0 * yk
+                dq_ddot[k, i] = (-tau_dot[k, i] - slope * dq_dot[k, i]) / d
+    return out
 
 
 # -- the preparation: Taylor coefficients of the path's inverse kinematics and arm torque ----------

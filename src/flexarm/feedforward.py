@@ -7,8 +7,8 @@ set (which differs from the robot's under model errors):
    (exact: Taylor polynomials, compiled, :func:`flexarm._kernel.arm_torque_derivatives`; or
    through the Taylor jets of :mod:`flexarm._jet`, the readable reference);
 2. the deflection from ``tau_s(dq) + d dq' = -tau_arm``: for a damped joint a stable
-   first-order ODE started from the static solution (compiled, :func:`flexarm._kernel.deflection_ode`),
-   with ``dq''`` from differentiating it; for an undamped joint ``dq = tau_s^{-1}(-tau_arm)``
+   first-order ODE started from the static solution, with ``dq''`` from differentiating it
+   (compiled, :func:`flexarm._kernel.deflection_ode`); for an undamped joint ``dq = tau_s^{-1}(-tau_arm)``
    and its derivatives;
 3. ``qm_ref = eta (qa - dq)``;
 4. ``tau_ffw = jm eta (qa'' - dq'') + tau_arm / eta + f_m(qm_ref') / eta``.
@@ -87,17 +87,14 @@ def feedforward(
         tau_jet = dynamics.arm_torque(qa.truncate(2), qa_d.truncate(2), qa_d.diff().truncate(2), params)
         tau, tau_d, tau_dd = tau_jet.derivatives()
 
-    dq = np.empty((3,) + tau.shape)
     damped = np.asarray(params.d) > 0.0
     if damped.any():
         dq0 = dynamics.tau_s_inverse(-tau[0], params)
         k_max = max(params.k_high[i] / params.d[i] for i in range(2) if damped[i])
         n_sub = max(1, math.ceil(ts * k_max / _ODE_STEP_PER_TIME_CONSTANT))
-        y, y_d = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, n_sub)
-        slope = dynamics.spring_stiffness(y, params)
-        y_dd = (-tau_d - slope * y_d) / np.where(damped, params.d, 1.0)
-        for i in np.flatnonzero(damped):
-            dq[0][:, i], dq[1][:, i], dq[2][:, i] = y[:, i], y_d[:, i], y_dd[:, i]
+        dq = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, n_sub)  # the undamped columns zero
+    else:
+        dq = np.empty((3,) + tau.shape)
     if not damped.all():
         y = dynamics.tau_s_inverse(-tau, params)
         k = dynamics.spring_stiffness(y, params)
