@@ -9,7 +9,6 @@ loop of this module) -> sensors and signals as an ``xarray.Dataset`` (docs/model
 from __future__ import annotations
 
 import functools
-import json
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -18,7 +17,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from . import __version__, _kernel, accelerometer, dynamics, kinematics
+from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
 from .errors import ParameterError, ScenarioError, SimulationError
@@ -375,18 +374,16 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
              tau_chirp, controller: str = BUILT_IN) -> xr.Dataset:
     """The run's signals from the closed loop's record: its rows QA ... TAU_CHIRP (flexarm._kernel), in order."""
     sc, robot = prep.scenario, prep.robot
-    acc = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot)
-    if sc.mounting is None:
-        acc_true_mount = acc
-    else:
-        acc_true_mount = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot, sc.mounting)
+    # kinematics.forward and accelerometer.specific_force, compiled (equal to the bit)
+    tcp, acc, acc_true_mount = _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
+                                                     _kernel.pack_sensor(sc.mounting, robot.g))
     t = prep.sample.t
     off = np.zeros((t.size, 2))  # the ground truth of an effect that is off
     acc_offset = np.full((t.size, 2), sc.drift) + prep.acc_drift  # the drift and its walk
     acc_meas = acc_true_mount + acc_offset + prep.acc_noise
     values = {
         "P_ref": prep.sample.P[0],
-        "P": kinematics.forward(qa, robot),
+        "P": tcp,
         "qa_ref": prep.sample.qa[0],
         "qa": qa,
         "qa_dot": qa_dot,
@@ -411,13 +408,13 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
     # The signals are float64 NumPy arrays already: fastpath skips xarray's conversion, which
     # probes every array for a dask array and so imports dask.array (half a second of a
     # `flexarm run`) whenever dask is installed (xarray 2026.9, ``as_compatible_data``).
-    data_vars = {
+    variables = {
         name: xr.Variable(("t", dim), values[name], {"units": unit, "long_name": doc}, fastpath=True)
         for name, (dim, unit, doc) in SIGNALS.items()
     }
     if prep.corrections is not None:
         for name, (signal, unit, doc) in CORRECTION_SIGNALS.items():
-            data_vars[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
+            variables[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
                                           {"units": unit, "long_name": doc}, fastpath=True)
     attrs = {
         "title": f"flexarm simulation: scenario {sc.name}, path {sc.path.name}",
@@ -428,9 +425,17 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "ts": sc.ts,
         "controller": controller,
         "flexarm_version": __version__,
-        "settings": json.dumps(sc.summary(), sort_keys=True),
+        "settings": sc.settings_json,
     }
-    return xr.Dataset(data_vars, coords=_coordinates(t), attrs=attrs)
+    coords, indexes = _coordinates(t)
+    variables.update(coords)
+    dims = {"t": t.size, **{dim: len(labels) for dim, labels in COORDS.items()}}
+    # xarray's constructor merges and aligns its arguments, copying every variable twice (1 ms
+    # of a 13 ms simulate). These variables are new and aligned by construction (one time
+    # axis, the labels' indexes), so the dataset is assembled from them directly, as xarray's
+    # own operations assemble their results (Dataset._construct_direct). tests/test_simulation.py
+    # holds it identical to the constructor's dataset and to xarray's internal invariants.
+    return xr.Dataset._construct_direct(variables, set(coords), dims, attrs, indexes)
 
 
 @functools.cache
@@ -443,13 +448,13 @@ def _label_indexes() -> dict[str, xr.indexes.PandasIndex]:
     return indexes
 
 
-def _coordinates(t: np.ndarray) -> xr.Coordinates:
-    """The dimension coordinates with their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
+def _coordinates(t: np.ndarray) -> tuple[dict[str, xr.Variable], dict[str, xr.indexes.PandasIndex]]:
+    """The dimension coordinates and their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
 
-    Built from pandas indexes, which xarray takes as they are (from arrays it would probe them
-    for dask arrays, importing dask).
+    New variables for every dataset (a user may change their attributes), from pandas indexes,
+    which xarray takes as they are (from arrays it would probe them for dask arrays, importing dask).
     """
     indexes = {"t": xr.indexes.PandasIndex(pd.Index(t), "t"), **_label_indexes()}
     variables = {name: var for index in indexes.values() for name, var in index.create_variables().items()}
     variables["t"].attrs = {"units": "s", "long_name": "time"}
-    return xr.Coordinates(variables, indexes=indexes)
+    return variables, indexes
