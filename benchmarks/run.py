@@ -466,6 +466,13 @@ print(",".join(heavy))
 """
 
 
+def first_run_env() -> dict[str, str]:
+    """The environment of a command's first run, which fills the caches a second run finds:
+    numba's, and Python's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as a
+    user's first run would)."""
+    return {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def run_steps(out: str, repeat: int) -> tuple[dict[str, float], str]:
     """Median wall time [s] of each step of :data:`_RUN_STEPS` over ``repeat`` fresh processes; the heavy packages."""
     steps: dict[str, list[float]] = {}
@@ -486,10 +493,8 @@ def section_command_line(repeat: int, readme: list[str]) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "r.nc")
         args = ["run", "--scenario", "sim1", "--path", "A", "--out", out]
-        # the first run fills the caches a second run finds: numba's, and Python's bytecode
-        # (written even where PYTHONDONTWRITEBYTECODE is set, as a user's first run would)
-        first_run_env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-        subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env)
+        # the first run fills the caches a second run finds
+        subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env())
         times, start = [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
@@ -516,7 +521,8 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     """`flexarm batch` of `runs` runs of sim2 on A, serial against local, as a user runs it.
 
     Wall times of the command (interpreter start and, for local, the worker pool included),
-    serial and local interleaved `repeat` times, each into a new directory; the load average
+    serial and local interleaved `repeat` times, each into a new directory, after a first small
+    batch (the caches a user's second batch finds); the load average
     before and after, the machine being shared; and, separately, the local pool's start-up:
     `map_runs` of two trivial items with two processes (the pool forked, one item sent to the
     worker and back, the pool shut down).
@@ -527,6 +533,11 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     times: dict[str, list[float]] = {"serial": [], "local": []}
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
+        # a first, small batch fills the caches a second finds (numba's, and Python's bytecode of
+        # the modules only a batch imports), as in section_command_line
+        subprocess.run([exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", "2", "--out",
+                        os.path.join(tmp, "first"), "--scheduler", "serial"], check=True, capture_output=True,
+                       env=first_run_env())
         for i in range(repeat):
             for sched in times:
                 cmd = [exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", str(runs), "--seed", "1",
