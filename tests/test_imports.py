@@ -84,3 +84,26 @@ def test_unknown_attribute_is_an_attribute_error():
     with pytest.raises(AttributeError, match="flexarm.*no attribute 'simulate_fast'"):
         flexarm.simulate_fast  # noqa: B018
     assert not hasattr(flexarm, "Study")  # a name of flexarm.batch, not of the package
+
+
+def test_local_workers_import_nothing_the_client_did_not():
+    """The local pool's workers are forked from the client after its first run: they find
+    flexarm, numba, xarray and the compiled kernels in memory (loaded before their first run)
+    and import nothing of their own."""
+    code = """
+import json, os, sys
+from flexarm import _kernel
+from flexarm.batch import Study, run_one
+from flexarm.schedulers import map_runs
+study = Study("sim2", ("A",), 12, seed=1)
+def probe(key):
+    loaded = sum(bool(getattr(f, "overloads", None)) for f in vars(_kernel).values())
+    run_one(study, key)
+    return os.getpid(), loaded, sorted(sys.modules)
+done = list(map_runs(probe, study.keys(), scheduler="local", workers=2))
+theirs = [(loaded, mods) for pid, loaded, mods in done if pid != os.getpid()]
+print(json.dumps({"kernels": min(loaded for loaded, _ in theirs),
+                  "imported": sorted({m for _, mods in theirs for m in mods} - set(sys.modules))}))
+"""
+    got = fresh(code)
+    assert got["kernels"] > 0 and got["imported"] == []
