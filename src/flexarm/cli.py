@@ -13,7 +13,7 @@ import signal
 import sys
 import threading
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -388,15 +388,21 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
                           "modules in the current directory are found; 'pid' is the built-in PID in Python")
     run.set_defaults(func=_cmd_run)
 
-    bat = sub.add_parser(
-        "batch", help="run a Monte Carlo study of many runs, locally or on a Dask cluster",
+    def built_when_run(name: str, func: Callable[[argparse.Namespace], int],
+                       options: Callable[[argparse.ArgumentParser], None], **texts: str) -> None:
+        """A command whose options are built only when it is the one run (or for all)."""
+        p = sub.add_parser(name, **texts)
+        p.set_defaults(func=func)
+        if command in (None, name):
+            options(p)
+
+    built_when_run(
+        "batch", _cmd_batch, _batch_options,
+        help="run a Monte Carlo study of many runs, locally or on a Dask cluster",
         description="Run N runs per path of one scenario (each run's seeds spawned from --seed by path "
                     "and run index; model errors drawn per run within the scenario's range) and write "
                     "DIR/summary.csv. Restartable: the same command completes an interrupted study; "
                     "a larger --runs grows it, computing only the new runs.")
-    bat.set_defaults(func=_cmd_batch)
-    if command in (None, "batch"):
-        _batch_options(bat)
 
     info = sub.add_parser("info", help="print the parameter set and the scenario table, or a scenario file",
                           description="Print the parameter set (nominal or --params) and the registered "
@@ -442,23 +448,20 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
                      help="samples per frame (default: real time at --fps, at most 150 frames)")
     ani.set_defaults(func=_cmd_animate)
 
-    sco = sub.add_parser("score", help="score tool-position estimators against the simulated truth",
-                         description="Simulate each scenario on each path and seed, run each estimator on what "
-                                     "the controller knows and print the tcp error (RMSE and max) of its "
-                                     "estimate against the true tcp position, and for estimators that report "
-                                     "a covariance the mean NEES and the 95 % coverage (docs/estimators.md).")
-    sco.set_defaults(func=_cmd_score)
-    if command in (None, "score"):
-        _score_options(sco)
-    il = sub.add_parser(
-        "ilc", help="iterative learning control: learn reference corrections over repeated runs of a path",
+    built_when_run(
+        "score", _cmd_score, _score_options,
+        help="score tool-position estimators against the simulated truth",
+        description="Simulate each scenario on each path and seed, run each estimator on what the controller "
+                    "knows and print the tcp error (RMSE and max) of its estimate against the true tcp position, "
+                    "and for estimators that report a covariance the mean NEES and the 95 % coverage "
+                    "(docs/estimators.md).")
+    built_when_run(
+        "ilc", _cmd_ilc, _ilc_options,
+        help="iterative learning control: learn reference corrections over repeated runs of a path",
         description="Run a path again and again, each time with new noise; after each run estimate the tcp "
                     "path with an estimator (from what the controller knows) and update corrections of the "
                     "motor reference and feed-forward torque (plant-inversion ILC with a zero-phase Q filter). "
                     "Prints the estimated and the true tcp error (RMS and max, mm) per iteration.")
-    il.set_defaults(func=_cmd_ilc)
-    if command in (None, "ilc"):
-        _ilc_options(il)
     return parser
 
 
