@@ -108,7 +108,7 @@ def spring_frequency(robot: RobotParameters) -> float:
     between its motor and the arm; ``M_a`` is affine in ``sin qa2``, so its smallest eigenvalue
     is smallest at ``sin qa2 = +-1``). 457 rad/s at the nominal parameters.
     """
-    lam = min(_smallest_eigenvalue(dynamics.arm_mass_matrix([0.0, s * math.pi / 2], robot)) for s in (-1, 1))
+    lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix([[0.0, -math.pi / 2], [0.0, math.pi / 2]], robot))
     eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
     return float(math.sqrt(np.sum(np.asarray(robot.k_high) * (1.0 / lam + 1.0 / (jm * eta**2)))))
 
@@ -179,10 +179,11 @@ def prepare(
     q0, _ = dynamics.static_equilibrium(sample.qa[0, 0], robot)
     x0 = np.concatenate((q0, np.zeros(4)))
     n = sample.t.size
-    qm_rng, acc_rng, drift_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(sc.seed).spawn(len(STREAMS)))
+    # one seed per stream, spawned in STREAMS order; a generator only for a stream that is drawn
+    qm_seed, acc_seed, drift_seed = np.random.SeedSequence(sc.seed).spawn(len(STREAMS))
     if sc.noise is not None:
-        qm_noise = qm_rng.standard_normal((n, 2)) * sc.noise.sigma_qm
-        acc_noise = acc_rng.standard_normal((n, 2)) * sc.noise.sigma_acc
+        qm_noise = np.random.default_rng(qm_seed).standard_normal((n, 2)) * sc.noise.sigma_qm
+        acc_noise = np.random.default_rng(acc_seed).standard_normal((n, 2)) * sc.noise.sigma_acc
     else:
         qm_noise = acc_noise = np.zeros((n, 2))
     qm_ref, tau_ffw = ff.qm_ref, ff.tau_ffw
@@ -191,7 +192,10 @@ def prepare(
             raise ParameterError(f"corrections = {corrections!r}: must be a flexarm.Corrections or None")
         corrections.check(n, f"scenario {sc.name} on path {sc.path.name}")
         qm_ref, tau_ffw = qm_ref + corrections.qm_ref, tau_ffw + corrections.tau_ffw
-    acc_drift = sc.drift_walk.offset(n, ts, drift_rng) if sc.drift_walk is not None else np.zeros((n, 2))
+    if sc.drift_walk is not None:
+        acc_drift = sc.drift_walk.offset(n, ts, np.random.default_rng(drift_seed))
+    else:
+        acc_drift = np.zeros((n, 2))
     n_sub = substeps(ts, robot, tcp_accuracy=sc.tcp_accuracy)
     return Prepared(sc, robot, ffw_robot, sample, ff, x0, qm_noise, acc_noise, acc_drift, n_sub, corrections, qm_ref, tau_ffw)
 
