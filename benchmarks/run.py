@@ -328,29 +328,47 @@ def section_preparation(rep: int) -> list[str]:
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
     dq0 = dynamics.tau_s_inverse(-tau[0][0], robot)
     ff = feedforward(sample, robot, ts)
+
+    def streams_and_state():  # noqa: ANN202  (as prepare does them)
+        qm_seed, acc_seed, _ = np.random.SeedSequence(sc.seed).spawn(len(simulation.STREAMS))
+        return (np.random.default_rng(qm_seed).standard_normal((t.size, 2)) * sc.noise.sigma_qm,
+                np.random.default_rng(acc_seed).standard_normal((t.size, 2)) * sc.noise.sigma_acc,
+                dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot))
+
     parts = {
         "simulate": lambda: flexarm.simulate(sc),
         "prepare": lambda: simulation.prepare(sc),
         "path sampling": lambda: path.sample(robot, ts, limits=sc.limits),
-        "  segments and time laws (Taylor jets of the tcp path)": lambda: path._jet(t),
+        "  segments and time laws (Taylor coefficients of the tcp path; lines compiled)": lambda: path._jet(t),
         "  closed-form inverse kinematics + unwrap": lambda: np.unwrap(kinematics.inverse(P.value, robot), axis=0),
         "  derivatives of the inverse kinematics (compiled)":
             lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l),
         "feed-forward": lambda: feedforward(sample, robot, ts),
         "  arm torque and its derivatives (compiled)": lambda: _kernel.arm_torque_derivatives(sample.qa, p),
-        "  deflection ODE (compiled)": lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
+        "  deflection ODE, with dq' and dq'' at the samples (compiled)":
+            lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
         "  motor friction (compiled)": lambda: _kernel.motor_friction(ff.qm_ref_dot, p),
-        "noise streams, initial state, sub-step rule": lambda: (
-            np.random.default_rng(1).standard_normal((t.size, 2)), np.random.default_rng(2).standard_normal((t.size, 2)),
-            dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot)),
+        "noise streams, initial state, sub-step rule": streams_and_state,
         "reference preparation (Taylor jets throughout)": lambda: simulation.prepare(sc, engine="reference"),
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
     share = (best["path sampling"] + best["feed-forward"]) / sim
+    rest = {  # the parts not timed alone, by difference
+        "path sampling": "  the rest, by difference: reachability, singularity and limit checks, derivative arrays",
+        "feed-forward": "  the rest, by difference: static deflection, motor reference and torque (NumPy)",
+    }
     lines = ["## Preparation: path sampling and feed-forward of sim1 on path A", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]
-    lines += [f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |" for k, v in best.items()]
+    stage = None
+    for k, v in best.items():
+        if not k.startswith("  ") and stage in rest:
+            inner = sum(best[j] for j in list(best)[list(best).index(stage) + 1:list(best).index(k)])
+            lines.append(f"| {rest[stage]} | {(best[stage] - inner) * 1e3:.2f} ms | "
+                         f"{100 * (best[stage] - inner) / sim:.1f} % |")
+        if not k.startswith("  "):
+            stage = k
+        lines.append(f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |")
     lines += ["", f"- path sampling + feed-forward: **{100 * share:.1f} %** of a warm simulate (target <= 25 %); "
               f"the whole preparation {100 * best['prepare'] / sim:.1f} %", ""]
     return lines
@@ -368,23 +386,32 @@ def section_simulate(rep: int) -> list[str]:
         "preparation (`prepare`: path, feed-forward, noise, initial state)": lambda: simulation.prepare(sc),
         "closed loop (parameters packed, compiled kernel)": lambda: simulation._closed_loop_compiled(prep),
         "dataset (`_dataset`)": lambda: simulation._dataset(prep, *out),
-        "  accelerometer: specific force (NumPy)": lambda: accelerometer.specific_force(qa, qa_dot, qa_ddot, robot),
-        "  tcp position: forward kinematics (NumPy)": lambda: kinematics.forward(qa, robot),
-        "  ground truth of the tcp force (off: zeros) and the offset": lambda: (np.zeros((t.size, 2)),
-                                                                             np.full((t.size, 2), sc.drift)),
-        "  settings as JSON (attribute)": lambda: json.dumps(sc.summary(), sort_keys=True),
+        "  tcp position and accelerometer, nominal and true mounting (compiled, one pass)":
+            lambda: _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
+                                          _kernel.pack_sensor(sc.mounting, robot.g)),
+        "  offset and measurement of the accelerometer, ground truth of the tcp force (off: zeros)":
+            lambda: (np.zeros((t.size, 2)), np.full((t.size, 2), sc.drift) + prep.acc_drift + prep.acc_noise),
+        "  dimension coordinates (time index, labels)": lambda: simulation._coordinates(t),
+        "  settings as JSON (computed once per scenario: the attribute)": lambda: sc.settings_json,
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
     dataset = best["dataset (`_dataset`)"]
-    best["  xarray Dataset and the rest (by difference)"] = dataset - sum(v for k, v in best.items() if k.startswith("  "))
+    best["  variables, attributes and the Dataset (by difference)"] = dataset - sum(
+        v for k, v in best.items() if k.startswith("  "))
     main_parts = sum(v for k, v in best.items() if not k.startswith("  "))
+    numpy_sensors = best_of({"numpy": lambda: (kinematics.forward(qa, robot),
+                                               accelerometer.specific_force(qa, qa_dot, qa_ddot, robot))}, rep)["numpy"]
     lines = ["## Where a warm `simulate(sim1, A)` spends its time", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]
     lines += [f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |" for k, v in best.items()]
-    lines += ["", f"- the three stages add up to {main_parts * 1e3:.1f} ms of the {sim * 1e3:.1f} ms; the preparation's "
-              "parts are in the next section; the ripples' and the chirp's ground truth come from the kernel, which "
-              "records what it adds into qm_meas and u_m", ""]
+    outside = sim - best["closed loop (parameters packed, compiled kernel)"]
+    lines += ["", f"- the three stages add up to {main_parts * 1e3:.1f} ms of the {sim * 1e3:.1f} ms; everything "
+              f"outside the compiled closed loop: **{outside * 1e3:.2f} ms**; the preparation's parts are in the next "
+              "section; the ripples' and the chirp's ground truth come from the kernel, which records what it adds "
+              "into qm_meas and u_m",
+              f"- the same tcp position and accelerometer by the readable NumPy functions (kinematics.forward, "
+              f"accelerometer.specific_force; equal to the bit): {numpy_sensors * 1e3:.2f} ms", ""]
     return lines
 
 
