@@ -36,9 +36,11 @@ class Jet:
         return cls(np.moveaxis(derivs, 0, -1) * scale)
 
     def derivatives(self) -> np.ndarray:
-        """``f^(k)`` for ``k = 0..K``, leading axis k."""
+        """``f^(k)`` for ``k = 0..K``, leading axis k (a new C-contiguous array)."""
         scale = np.array([float(factorial(k)) for k in range(self.order + 1)])
-        return np.moveaxis(self.c * scale, -1, 0)
+        out = np.empty((self.order + 1,) + self.shape)
+        np.multiply(np.moveaxis(self.c, -1, 0), scale.reshape((-1,) + (1,) * len(self.shape)), out=out)
+        return out
 
     @property
     def order(self) -> int:
