@@ -156,9 +156,14 @@ class _Hold:
     duration: float
 
     def jet(self, t: np.ndarray) -> Jet:
-        c = np.zeros((t.size, 2, ORDER + 1))
-        c[..., 0] = self.point
+        c = np.empty((t.size, 2, ORDER + 1))
+        self.coefficients(t, 0.0, c)
         return Jet(c)
+
+    def coefficients(self, t: np.ndarray, t0: float, out: np.ndarray) -> None:
+        """The coefficients of :meth:`jet` written into ``out`` (n, 2, ORDER + 1): the point, then zeros."""
+        out[...] = 0.0
+        out[..., 0] = self.point
 
 
 @dataclass(frozen=True)
@@ -303,7 +308,8 @@ class Path:
         return sample
 
     def _jet(self, t: np.ndarray, engine: str = "compiled") -> Jet:
-        """The segments' jets at the sample times ``t`` (a line's compiled unless ``engine == "reference"``)."""
+        """The segments' jets at the sample times ``t`` (a hold's and a line's written in place, the line's
+        compiled, unless ``engine == "reference"``)."""
         c = np.empty((t.size, 2, ORDER + 1))
         start = 0.0
         for i, seg in enumerate(self.segments):
@@ -312,7 +318,7 @@ class Path:
             # t is increasing: the segment's samples t >= start and t < end (<= end for the last)
             lo = np.searchsorted(t, start, "left")
             hi = np.searchsorted(t, end + 1e-12, "right") if last else np.searchsorted(t, end, "left")
-            if hi > lo and engine == "compiled" and isinstance(seg, _Line):
+            if hi > lo and engine == "compiled" and isinstance(seg, (_Hold, _Line)):
                 seg.coefficients(t[lo:hi], start, c[lo:hi])
             elif hi > lo:
                 c[lo:hi] = seg.jet(t[lo:hi] - start).c
