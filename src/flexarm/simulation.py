@@ -108,7 +108,8 @@ def spring_frequency(robot: RobotParameters) -> float:
     between its motor and the arm; ``M_a`` is affine in ``sin qa2``, so its smallest eigenvalue
     is smallest at ``sin qa2 = +-1``). 457 rad/s at the nominal parameters.
     """
-    lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix([[0.0, -math.pi / 2], [0.0, math.pi / 2]], robot))
+    poses = [[0.0, -math.pi / 2], [0.0, math.pi / 2]]
+    lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix(poses, robot))
     eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
     return float(math.sqrt(np.sum(np.asarray(robot.k_high) * (1.0 / lam + 1.0 / (jm * eta**2)))))
 
