@@ -274,13 +274,13 @@ def friction(qm_dot: float, p, i: int) -> float:  # noqa: ANN001
                              + _at(p, F_C, i) * stribeck * _coulomb(_at(p, ALPHA, i) * qm_dot))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _times(s: float, c: float, sa: float, ca: float):  # noqa: ANN202
     """sin and cos of x + a from those of x and a."""
     return s * ca + c * sa, c * ca - s * sa
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _harmonic(m: float, s1: float, c1: float, s2: float, c2: float, s4: float, c4: float,
               s8: float, c8: float):  # noqa: ANN202
     """sin and cos of m th for an integer m (as float), |m| <= 15, from those of th, 2 th, 4 th, 8 th."""
@@ -381,7 +381,7 @@ _SMALL_ANGLE = 3e-3
 _MEDIUM_ANGLE = 0.05
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rotated(s: float, c: float, d: float):  # noqa: ANN202
     """sin and cos of a + d from s = sin a, c = cos a, for |d| <= _ROTATION_MAX (angle-sum identities)."""
     d2 = d * d
@@ -402,7 +402,7 @@ def _rotated(s: float, c: float, d: float):  # noqa: ANN202
     return s + (s * cos_d1 + c * sin_d), c + (c * cos_d1 - s * sin_d)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _sin_cos_near(th: float, th0: float, s0: float, c0: float):  # noqa: ANN202
     """sin and cos of th, from those of a nearby th0 when |th - th0| <= _ROTATION_MAX."""
     d = th - th0
