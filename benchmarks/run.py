@@ -41,6 +41,7 @@ import flexarm
 from flexarm import _kernel, accelerometer, dynamics, effects, kinematics, paths, simulation
 from flexarm.controllers import Pid
 from flexarm.feedforward import feedforward
+from flexarm.scenarios import TCP_ACCURACY
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_loop  # noqa: E402  (benchmarks/minimal_loop.py, the yardstick)
@@ -162,24 +163,64 @@ def accuracy_cases(quick: bool, csv: Path) -> dict[str, flexarm.Scenario]:
     return cases
 
 
+def converged_tcp(prep: simulation.Prepared) -> np.ndarray:
+    """The tcp [m] of the kernel's run at CONVERGED sub-steps per 1 ms (scaled with Ts), shape (n, 2)."""
+    return tcp(prep, kernel_run(prep, round(CONVERGED * prep.scenario.ts / 1e-3))()[0])
+
+
+def tcp_error(P: np.ndarray, ref: np.ndarray) -> float:
+    """The worst distance [m] between two tcp records (inf where one is not finite: a diverged run)."""
+    err = float(np.hypot(*(P - ref).T).max())
+    return err if math.isfinite(err) else math.inf
+
+
+#: A converged run of the yardstick's model: (case, its preparation, its converged tcp).
+Converged = tuple[str, simulation.Prepared, np.ndarray]
+
+
+def ideal_runs() -> list[Converged]:
+    """ideal x A-D, the cases where the minimal loop is the simulated model exactly, with their converged tcp."""
+    runs = []
+    for p in "ABCD":
+        prep = simulation.prepare(flexarm.scenario("ideal", p))
+        runs.append((f"ideal/{p}", prep, converged_tcp(prep)))
+    return runs
+
+
+def plain_error(runs: list[Converged], n: int) -> tuple[float, str]:
+    """The minimal loop's worst tcp error [m] over the runs at n uniform sub-steps per sample, and its case."""
+    errors = [(tcp_error(kinematics.forward(minimal_loop.run(prep.scenario, n, prep)(), prep.robot), ref), name)
+              for name, prep, ref in runs]
+    return max(errors)
+
+
+def fewest_plain_substeps(runs: list[Converged], budget: float) -> tuple[int, float]:
+    """The fewest uniform sub-steps per sample at which the minimal loop's worst tcp error over the runs is
+    at most ``budget`` [m] (up to CONVERGED), and that error."""
+    for n in range(1, CONVERGED + 1):
+        err, _ = plain_error(runs, n)
+        if err <= budget:
+            return n, err
+    raise RuntimeError(f"the minimal loop does not reach {budget * 1e6:.3f} um within {CONVERGED} sub-steps")
+
+
 def section_accuracy(quick: bool) -> list[str]:
     """Worst tcp error against converged runs: the default rule and fixed sub-step counts."""
     counts = (2, 3, 4, 6, 8)
     with tempfile.TemporaryDirectory() as tmp:
         cases = accuracy_cases(quick, wave_csv(Path(tmp)))
         worst = {key: (0.0, "") for key in ("default", *counts)}
-        plain = {n: (0.0, "") for n in (3, 4, 8, 16)}
+        ideal: list[Converged] = []
         refined_share = []
         for name, sc in cases.items():
             prep = simulation.prepare(sc)
             per_ms = sc.ts / 1e-3
-            ref_out, _ = kernel_run(prep, round(CONVERGED * per_ms))()
-            ref = tcp(prep, ref_out)
+            ref = converged_tcp(prep)
             for key in ("default", *counts):
                 n = prep.n_sub if key == "default" else max(1, round(key * per_ms))
                 try:
                     out, refined = kernel_run(prep, n)()
-                    err = float(np.hypot(*(tcp(prep, out) - ref).T).max())
+                    err = tcp_error(tcp(prep, out), ref)
                 except RuntimeError:
                     err = math.inf
                 if key == "default":
@@ -187,11 +228,9 @@ def section_accuracy(quick: bool) -> list[str]:
                 if err > worst[key][0]:
                     worst[key] = (err, name)
             if sc.name == "ideal":  # the minimal loop is this model exactly: the error without refinement
-                for n in plain:
-                    P = kinematics.forward(minimal_loop.run(sc, n, prep)(), prep.robot)
-                    err = float(np.hypot(*(P - ref).T).max())
-                    if err > plain[n][0]:
-                        plain[n] = (err, name)
+                ideal.append((name, prep, ref))
+    fewest, _ = fewest_plain_substeps(ideal, TCP_ACCURACY)
+    plain = {n: plain_error(ideal, n) for n in sorted({2, 3, 4, 8, 16, fewest})}
     lines = [
         "## Accuracy of the integration: sub-steps against the worst tcp error",
         "",
@@ -219,6 +258,8 @@ def section_accuracy(quick: bool) -> list[str]:
         "|---|---|---|",
     ]
     lines += [f"| {n} | {err * 1e6:.3f} um | {name} |" for n, (err, name) in plain.items()]
+    lines += ["", f"The fewest uniform sub-steps at which the minimal loop meets {TCP_ACCURACY * 1e6:g} um on ideal x "
+              f"A-D: **{fewest}** (the yardstick of the closed-loop section)."]
     lines += [
         "",
         "What sets the error: the motors' fastest time constant, ``jm / (f_c alpha)`` ~ 0.13 ms where the "
@@ -253,7 +294,18 @@ def section_accuracy_dop853() -> list[str]:
 
 
 def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
-    """The kernel against the minimal loop (per sub-step and end to end) and against solve_ivp."""
+    """The kernel against the minimal loop (per sub-step, and end to end at the same accuracy) and against solve_ivp.
+
+    The minimal loop's sub-steps are measured, not assumed: the fewest uniform sub-steps at which it
+    meets the 1 um budget on ideal x A-D against converged runs (the target's yardstick), and the fewest
+    at which it matches the default's own worst error there (what the kernel's refinement buys).
+    """
+    ideal = ideal_runs()
+    default_error = max(tcp_error(tcp(prep, kernel_run(prep, prep.n_sub)()[0]), ref) for _, prep, ref in ideal)
+    n_budget, err_budget = fewest_plain_substeps(ideal, TCP_ACCURACY)
+    n_match, err_match = fewest_plain_substeps(ideal, default_error)
+    # the plain loop's error is not monotone in the count (the speed reversals fall differently in its steps)
+    exceed = [m for m in range(n_match + 1, 2 * n_match + 1) if plain_error(ideal, m)[0] > default_error]
     sc = flexarm.scenario("sim1", "A")
     prep = simulation.prepare(sc)
     n, samples = prep.n_sub, prep.sample.t.size
@@ -267,8 +319,7 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         "kernel, no effects": kernel_run(no_effects, n),
         "kernel, ripple only": kernel_run(ripple_only, n),
         "kernel, resolver only": kernel_run(resolver_only, n),
-        f"minimal {n}": minimal_loop.run(sc, n, prep),
-        "minimal 4": minimal_loop.run(sc, 4, prep),
+        **{f"minimal {m}": minimal_loop.run(sc, m, prep) for m in sorted({n, n_budget, n_match})},
     }
     t = best_of(fns, rep)
     steps = {name: samples * n + kernel_run(run_prep, n)()[1] * n * _kernel.REFINE
@@ -280,13 +331,23 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     ivp_full = ivp_t * sc.path.duration / 0.5 if quick else ivp_t
     motion = sc.path.duration
     ms = {k: v * 1e3 for k, v in t.items()}
+    budget = f"{TCP_ACCURACY * 1e6:g} um"
+    to_budget, to_match = t["simulate"] / t[f"minimal {n_budget}"], t["simulate"] / t[f"minimal {n_match}"]
     readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {ms['simulate']:.1f} ms (minimum of "
-                  f"{rep}), {t['simulate'] / t['minimal 4']:.2f} times a minimal compiled RK4 loop of the same robot "
-                  f"and PID (no effects) at its 1 um sub-steps, {ivp_full / t['simulate']:.0f}x less than a NumPy "
-                  "right-hand side integrated by `solve_ivp` between samples")
+                  f"{rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
+                  f"at the {n_budget} sub-steps at which it meets {budget}, {ivp_full / t['simulate']:.0f}x less than "
+                  "a NumPy right-hand side integrated by `solve_ivp` between samples")
     return [
         f"## Closed loop, sim1 on path A ({motion:g} s of motion, {samples} samples, {n} RK4 sub-steps per "
         f"sample, {refined} samples refined {_kernel.REFINE}x)",
+        "",
+        f"The minimal loop's sub-steps are measured on ideal x A-D (the model it integrates exactly) against runs "
+        f"with {CONVERGED} sub-steps: it first meets {budget} at **{n_budget}** uniform sub-steps per sample "
+        f"(worst {err_budget * 1e6:.3f} um); the default (the rule's {n} sub-steps with the refinement) leaves "
+        f"{default_error * 1e6:.3f} um there, which the minimal loop first matches at {n_match} sub-steps (worst "
+        f"{err_match * 1e6:.3f} um)"
+        + (f"; its error is not monotone in the count: {', '.join(map(str, exceed))} sub-steps exceed it again."
+           if exceed else "."),
         "",
         f"| what | time (min of {rep}) | per RK4 sub-step |",
         "|---|---|---|",
@@ -298,9 +359,12 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         f"{per_step['kernel, ripple only'] * 1e9:.0f} ns |",
         f"| compiled kernel, resolver ripple only | {ms['kernel, resolver only']:.1f} ms | "
         f"{per_step['kernel, resolver only'] * 1e9:.0f} ns |",
-        f"| minimal RK4 loop (benchmarks/minimal_loop.py, no effects), {n} sub-steps | {ms[f'minimal {n}']:.1f} ms | "
-        f"{per_step['minimal'] * 1e9:.0f} ns |",
-        f"| minimal RK4 loop, 4 sub-steps (its 1 um count on A-D) | {ms['minimal 4']:.1f} ms | |",
+        f"| minimal RK4 loop (benchmarks/minimal_loop.py, no effects), {n} sub-steps (the kernel's) | "
+        f"{ms[f'minimal {n}']:.1f} ms | {per_step['minimal'] * 1e9:.0f} ns |",
+        f"| minimal RK4 loop, {n_budget} sub-steps (the fewest meeting {budget} on ideal x A-D) | "
+        f"{ms[f'minimal {n_budget}']:.1f} ms | |",
+        f"| minimal RK4 loop, {n_match} sub-steps (the fewest matching the default's {default_error * 1e6:.3f} um "
+        f"on ideal x A-D) | {ms[f'minimal {n_match}']:.1f} ms | |",
         f"| NumPy RHS + `solve_ivp` (RK45, rtol 1e-8){' (0.5 s, scaled)' if quick else ''} | {ivp_full:.2f} s | |",
         "",
         f"- kernel per sub-step, all sim1 effects / minimal loop: **{per_step['kernel'] / per_step['minimal']:.2f}x** "
@@ -308,9 +372,11 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         f"{per_step['kernel, no effects'] / per_step['minimal']:.2f}x; the torque ripple alone "
         f"{per_step['kernel, ripple only'] / per_step['minimal']:.2f}x (its four harmonics of the motor angle at "
         f"every RK4 stage), the resolver ripple alone {per_step['kernel, resolver only'] / per_step['minimal']:.2f}x",
-        f"- warm simulate / minimal loop at 4 sub-steps (the count at which the plain loop meets 1 um on A-D): "
-        f"**{t['simulate'] / t['minimal 4']:.2f}x** (target <= 2x); at the same {n} sub-steps: "
-        f"{t['simulate'] / t[f'minimal {n}']:.2f}x",
+        f"- warm simulate / minimal loop at the same accuracy, {n_budget} sub-steps (the fewest at which it meets "
+        f"{budget}): **{to_budget:.2f}x** (target <= 2x); the whole of simulate (preparation, closed loop with the "
+        "effects, dataset) against the bare loop",
+        f"- warm simulate / minimal loop at the default's accuracy, {n_match} sub-steps: {to_match:.2f}x (the "
+        "refinement where a friction switches buys accuracy the plain loop needs more sub-steps for)",
         f"- solve_ivp / simulate: {ivp_full / t['simulate']:.0f}x",
         "",
     ]
