@@ -646,3 +646,16 @@ def test_compiled_and_reference_path_jets_equal():
         p = predefined(name)
         t = np.arange(int(p.duration / TS) + 1) * TS
         np.testing.assert_array_equal(p._jet(t, "compiled").c, p._jet(t, "reference").c)
+
+
+@settings(max_examples=20, deadline=None)
+@given(duration=st.floats(0.01, 50.0), n=st.integers(1, 200))
+def test_time_law_is_the_polynomial_and_its_derivatives(duration, n):
+    """The compiled Horner of time_law against numpy.polynomial's evaluation of the law's derivatives,
+    clipped outside [0, 1]."""
+    tau = np.linspace(-0.2, 1.2, n)
+    s = paths.time_law(tau, duration)
+    law = paths._LAW
+    for k in range(paths.ORDER + 1):
+        expected = law.deriv(k)(np.clip(tau, 0.0, 1.0)) / duration**k if k else law(np.clip(tau, 0.0, 1.0))
+        np.testing.assert_allclose(s[k], expected, rtol=1e-12, atol=1e-12 * 3000.0 / duration**k)

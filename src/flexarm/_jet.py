@@ -11,9 +11,11 @@ feed-forward the derivatives of the arm torque, exactly and without finite diffe
 
 from __future__ import annotations
 
+import math
 from math import factorial
 
 import numpy as np
+from numba import njit
 
 __all__ = ["Jet"]
 
@@ -101,18 +103,10 @@ class Jet:
         return Jet(self.c / np.asarray(other, dtype=float)[..., None])
 
     def sin_cos(self) -> tuple[Jet, Jet]:
-        """``sin`` and ``cos`` of the jet, by the standard coupled recurrence."""
-        u = self.c
-        s = np.zeros_like(u)
-        c = np.zeros_like(u)
-        s[..., 0] = np.sin(u[..., 0])
-        c[..., 0] = np.cos(u[..., 0])
-        for k in range(1, self.order + 1):
-            j = np.arange(1, k + 1, dtype=float)
-            ju = u[..., 1 : k + 1] * j
-            s[..., k] = np.einsum("...i,...i->...", ju, c[..., k - 1 :: -1][..., :k]) / k
-            c[..., k] = -np.einsum("...i,...i->...", ju, s[..., k - 1 :: -1][..., :k]) / k
-        return Jet(s), Jet(c)
+        """``sin`` and ``cos`` of the jet, by the standard coupled recurrence (:func:`_sin_cos`)."""
+        u = np.ascontiguousarray(self.c).reshape(-1, self.order + 1)
+        s, c = _sin_cos(u)
+        return Jet(s.reshape(self.c.shape)), Jet(c.reshape(self.c.shape))
 
     # -- numpy protocol ---------------------------------------------------------------------------
     def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):  # noqa: ANN001
@@ -157,3 +151,24 @@ class Jet:
     @property
     def value(self) -> np.ndarray:
         return self.c[..., 0]
+
+
+@njit(cache=True, nogil=True)
+def _sin_cos(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Taylor coefficients of ``sin u`` and ``cos u`` from those of ``u`` (m, K + 1), per row.
+
+    ``s_0 = sin u_0``, ``c_0 = cos u_0`` and, for ``k >= 1``,
+    ``s_k = (1/k) sum_{j=1..k} j u_j c_{k-j}``, ``c_k = -(1/k) sum_{j=1..k} j u_j s_{k-j}``
+    (from ``s' = u' c``, ``c' = -u' s``); the sums in increasing ``j``.
+    """
+    s, c = np.empty_like(u), np.empty_like(u)
+    for e in range(u.shape[0]):
+        s[e, 0], c[e, 0] = math.sin(u[e, 0]), math.cos(u[e, 0])
+        for k in range(1, u.shape[1]):
+            sum_s = sum_c = 0.0
+            for j in range(1, k + 1):
+                ju = u[e, j] * float(j)
+                sum_s += ju * c[e, k - j]
+                sum_c += ju * s[e, k - j]
+            s[e, k], c[e, k] = sum_s / k, -sum_c / k
+    return s, c

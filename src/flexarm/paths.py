@@ -111,13 +111,40 @@ def time_law(tau: np.ndarray, duration: float) -> np.ndarray:
     ndarray, shape (ORDER + 1, n)
         ``d^k s / dt^k`` for ``k = 0..4``.
     """
-    tau = np.clip(tau, 0.0, 1.0)
-    out = np.zeros((ORDER + 1, tau.size))
-    for c in _LAW_COEF.T[::-1, :, None]:  # Horner, all derivatives at once
-        out *= tau
-        out += c
-    out /= (duration ** np.arange(ORDER + 1))[:, None]
+    tau = np.ascontiguousarray(tau, dtype=float).reshape(-1)
+    out = np.empty((ORDER + 1, tau.size))
+    _time_law(tau, _LAW_COEF, duration ** np.arange(ORDER + 1), out)
     return out
+
+
+@njit(cache=True, inline="always")
+def _law(tau: float, law: np.ndarray, duration_powers: np.ndarray, s: np.ndarray) -> None:
+    """``d^k s / dt^k``, ``k = 0..ORDER``, at the normalised time ``tau`` (clipped to [0, 1]) into ``s``.
+
+    Horner in ``tau``, the five derivatives (ORDER = 4) side by side in registers (independent
+    chains); ``law`` is :data:`_LAW_COEF` (the k-th derivative's coefficients in row k,
+    increasing powers), ``duration_powers`` ``duration ** k``.
+    """
+    if tau < 0.0:
+        tau = 0.0
+    elif tau > 1.0:
+        tau = 1.0
+    s0 = s1 = s2 = s3 = s4 = 0.0
+    for j in range(law.shape[1] - 1, -1, -1):
+        s0, s1, s2 = s0 * tau + law[0, j], s1 * tau + law[1, j], s2 * tau + law[2, j]
+        s3, s4 = s3 * tau + law[3, j], s4 * tau + law[4, j]
+    s[0], s[1], s[2] = s0 / duration_powers[0], s1 / duration_powers[1], s2 / duration_powers[2]
+    s[3], s[4] = s3 / duration_powers[3], s4 / duration_powers[4]
+
+
+@njit(cache=True, nogil=True)
+def _time_law(tau: np.ndarray, law: np.ndarray, duration_powers: np.ndarray, out: np.ndarray) -> None:
+    """:func:`time_law` into ``out`` (ORDER + 1, n)."""
+    s = np.empty(law.shape[0])
+    for i in range(tau.size):
+        _law(tau[i], law, duration_powers, s)
+        for k in range(law.shape[0]):
+            out[k, i] = s[k]
 
 
 @njit(cache=True, nogil=True)
@@ -127,20 +154,16 @@ def _line_coefficients(t: np.ndarray, t0: float, duration: float, a: np.ndarray,
     """:meth:`_Line.jet` compiled, written into ``out``: the same operations in the same order.
 
     ``t`` (n,) are the sample times [s] of the segment that starts at ``t0`` [s]; ``a``, ``b``
-    its end points [m]; ``law`` is :data:`_LAW_COEF`, ``duration_powers`` ``duration ** k`` and
-    ``inv_factorial`` ``1 / k!`` for ``k = 0..ORDER``. ``out`` (n, 2, ORDER + 1) receives the
-    normalised Taylor coefficients of the tcp position [m/s^k].
+    its end points [m]; ``law``, ``duration_powers`` as :func:`_law`, ``inv_factorial``
+    ``1 / k!`` for ``k = 0..ORDER``. ``out`` (n, 2, ORDER + 1) receives the normalised Taylor
+    coefficients of the tcp position [m/s^k].
     """
-    n_coef = law.shape[1]
+    s = np.empty(law.shape[0])
     for i in range(t.size):
-        tau = min(max((t[i] - t0) / duration, 0.0), 1.0)
+        _law((t[i] - t0) / duration, law, duration_powers, s)
         for k in range(law.shape[0]):
-            s = 0.0
-            for j in range(n_coef - 1, -1, -1):  # Horner, as time_law
-                s = s * tau + law[k, j]
-            s = s / duration_powers[k]
             for axis in range(2):
-                d = s * (b[axis] - a[axis])
+                d = s[k] * (b[axis] - a[axis])
                 if k == 0:
                     d += a[axis]
                 out[i, axis, k] = d * inv_factorial[k]
