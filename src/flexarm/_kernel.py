@@ -504,7 +504,7 @@ def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, force: bool, p: np.ndarray, 
 # -- integration -----------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rk4_step(x, anchor, u1: float, u2: float, t: float, t_stop: float, chirp: float, k1,  # noqa: ANN001, ANN202
               have_k1: bool, p, e):  # noqa: ANN001
     """One classical RK4 step from t to t_stop; chirp = the chirp's sine at t.
@@ -512,7 +512,8 @@ def _rk4_step(x, anchor, u1: float, u2: float, t: float, t_stop: float, chirp: f
     ``k1`` is x' at (x, t) if ``have_k1``, else computed here. ``anchor``: :func:`_angles` of the
     sample's state, from which every stage's sines and cosines are rotated. The tcp force is
     decided at the step's midpoint (steps never straddle a switch). Returns the new state and
-    the chirp's sine at t_stop. (One call site of the inlined right-hand side: the stages are a loop.)
+    the chirp's sine at t_stop. (One call site of the inlined right-hand side: the stages are a loop;
+    inlined into :func:`_rk4_steps`, so that the packed parameters are not passed per step.)
     """
     h = t_stop - t
     tm = t + 0.5 * h
@@ -535,20 +536,24 @@ def _rk4_steps(x, anchor, u1: float, u2: float, t0: float, ts: float, n: int, ch
     """n RK4 steps over [t0, t0 + ts] (step s from t0 + s h to t0 + (s + 1) h), split at force switches.
 
     anchor = :func:`_angles` of x; k1 = x' at (x, t0) (the first stage of the first step);
-    chirp = the chirp's sine at t0. Returns the state at t0 + n h.
+    chirp = the chirp's sine at t0. Returns the state at t0 + n h. One call site of the inlined
+    :func:`_rk4_step`: a step split by a switch takes two turns of the loop.
     """
     h = ts / n
     have_k1 = True
-    for s in range(n):
-        t = t0 + s * h
+    s, t = 0, t0
+    while s < n:
         t_stop = t0 + (s + 1) * h
+        stop = t_stop
         if e[FORCE_ON] != 0.0:
             for switch in (e[T_ON], e[T_OFF]):
-                if t < switch < t_stop:
-                    x, chirp = _rk4_step(x, anchor, u1, u2, t, switch, chirp, k1, have_k1, p, e)
-                    t, have_k1 = switch, False
-        x, chirp = _rk4_step(x, anchor, u1, u2, t, t_stop, chirp, k1, have_k1, p, e)
+                if t < switch < stop:
+                    stop = switch
+        x, chirp = _rk4_step(x, anchor, u1, u2, t, stop, chirp, k1, have_k1, p, e)
         have_k1 = False
+        if stop == t_stop:
+            s += 1
+        t = stop
     return x
 
 
