@@ -54,7 +54,8 @@ from hypothesis import strategies as st  # noqa: E402
 import flexarm  # noqa: E402
 from flexarm import _kernel, effects  # noqa: E402
 
-angles = st.floats(-300.0, 300.0)
+#: Motor angles [rad]: near zero, and beyond the largest a run reaches (eta 220 times |qa| <= pi: ~700 rad).
+angles = st.one_of(st.floats(-1.0, 1.0), st.floats(-1000.0, 1000.0))
 
 
 def _values(e: np.ndarray) -> tuple[float, ...]:
@@ -73,7 +74,7 @@ def test_ripple_by_harmonics_equals_the_sum_of_sines(qm, tau, base, n, phases):
     assert e[_kernel.RIPPLE_HARMONIC] == 1.0
     th = e[_kernel.RIPPLE_BASE] * qm
     got = _kernel.ripple_torque(qm, math.sin(th), math.cos(th), tau, _values(e))
-    # both carry the round-off of their angles (up to |45 qm| ~ 1e4 rad: an ulp is 2e-12 rad)
+    # both carry the round-off of their angles (up to |45 qm| ~ 4.5e4 rad: an ulp is 7e-12 rad)
     terms = [(0.01 * abs(tau), rip.C)] + [(a, m) for a, m in zip(rip.A_t, rip.T)]
     tol = 4 * np.finfo(float).eps * sum(a * (abs(m * qm) + 10.0) for a, m in terms)
     assert abs(got - float(rip.torque(qm, tau))) <= tol
