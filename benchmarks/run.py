@@ -56,16 +56,16 @@ README_END = "<!-- /benchmarks -->"
 CONVERGED = 64
 
 
-def best_of(fns: dict, repeat: int) -> dict[str, float]:
-    """Minimum wall time [s] of each callable over ``repeat`` interleaved rounds."""
+def best_of(fns: dict, repeat: int, *, clock=time.perf_counter) -> dict[str, float]:
+    """Minimum time [s] of each callable over ``repeat`` interleaved rounds (wall time unless ``clock``)."""
     best = {k: math.inf for k in fns}
     for f in fns.values():
         f()
     for _ in range(repeat):
         for k, f in fns.items():
-            t0 = time.perf_counter()
+            t0 = clock()
             f()
-            best[k] = min(best[k], time.perf_counter() - t0)
+            best[k] = min(best[k], clock() - t0)
     return best
 
 
@@ -94,7 +94,7 @@ def solve_ivp_loop(sc: flexarm.Scenario, *, method: str = "RK45", rtol: float = 
     """What a Python user would write: NumPy right-hand side, solve_ivp between samples.
 
     Same model, controller and effects (ripple inside the right-hand side; no chirp or tcp
-    force). Returns the wall time [s] and the tcp at every sample.
+    force). Returns the time [s] (the thread's CPU time, as the closed-loop section's) and the tcp at every sample.
     """
     prep = simulation.prepare(sc)
     robot, ts = prep.robot, sc.ts
@@ -106,7 +106,7 @@ def solve_ivp_loop(sc: flexarm.Scenario, *, method: str = "RK45", rtol: float = 
         u = tau + sc.torque_ripple.torque(eta * x[2:4], tau) if sc.torque_ripple is not None else tau
         return np.concatenate((x[4:], dynamics.forward_dynamics(x[:4], x[4:], u, robot)))
 
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     x = prep.x0.copy()
     P = np.empty((n, 2))
     for k in range(n):
@@ -118,7 +118,7 @@ def solve_ivp_loop(sc: flexarm.Scenario, *, method: str = "RK45", rtol: float = 
         P[k] = kinematics.forward(x[:2], robot)
         if k + 1 < n:
             x = solve_ivp(f, (k * ts, (k + 1) * ts), x, method=method, rtol=rtol, atol=atol, args=(tau,)).y[:, -1]
-    return time.perf_counter() - t0, P
+    return time.thread_time() - t0, P
 
 
 # -- accuracy --------------------------------------------------------------------------------------------
@@ -321,7 +321,9 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         "kernel, resolver only": kernel_run(resolver_only, n),
         **{f"minimal {m}": minimal_loop.run(sc, m, prep) for m in sorted({n, n_budget, n_match})},
     }
-    t = best_of(fns, rep)
+    # the calling thread's CPU time: every callable runs in this one thread, and on a shared machine
+    # its time waiting for a core would otherwise count (equal to wall time on an idle machine)
+    t = best_of(fns, rep, clock=time.thread_time)
     steps = {name: samples * n + kernel_run(run_prep, n)()[1] * n * _kernel.REFINE
              for name, run_prep in (("kernel", prep), ("kernel, no effects", no_effects),
                                     ("kernel, ripple only", ripple_only), ("kernel, resolver only", resolver_only))}
@@ -333,8 +335,8 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     ms = {k: v * 1e3 for k, v in t.items()}
     budget = f"{TCP_ACCURACY * 1e6:g} um"
     to_budget, to_match = t["simulate"] / t[f"minimal {n_budget}"], t["simulate"] / t[f"minimal {n_match}"]
-    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {ms['simulate']:.1f} ms (minimum of "
-                  f"{rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
+    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {ms['simulate']:.1f} ms of CPU time "
+                  f"(minimum of {rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
                   f"at the {n_budget} sub-steps at which it meets {budget}, {ivp_full / t['simulate']:.0f}x less than "
                   "a NumPy right-hand side integrated by `solve_ivp` between samples")
     return [
@@ -349,7 +351,7 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         + (f"; its error is not monotone in the count: {', '.join(map(str, exceed))} sub-steps exceed it again."
            if exceed else "."),
         "",
-        f"| what | time (min of {rep}) | per RK4 sub-step |",
+        f"| what | thread CPU time (min of {rep}, interleaved) | per RK4 sub-step |",
         "|---|---|---|",
         f"| `simulate(sim1, A)` warm, end to end | {ms['simulate']:.1f} ms | |",
         f"| compiled closed-loop kernel, all sim1 effects | {ms['kernel']:.1f} ms | {per_step['kernel'] * 1e9:.0f} ns |",
