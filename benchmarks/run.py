@@ -396,29 +396,47 @@ def section_preparation(rep: int) -> list[str]:
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
     dq0 = dynamics.tau_s_inverse(-tau[0][0], robot)
     ff = feedforward(sample, robot, ts)
+
+    def streams_and_state():  # noqa: ANN202  (as prepare does them)
+        qm_seed, acc_seed, _ = np.random.SeedSequence(sc.seed).spawn(len(simulation.STREAMS))
+        return (np.random.default_rng(qm_seed).standard_normal((t.size, 2)) * sc.noise.sigma_qm,
+                np.random.default_rng(acc_seed).standard_normal((t.size, 2)) * sc.noise.sigma_acc,
+                dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot))
+
     parts = {
         "simulate": lambda: flexarm.simulate(sc),
         "prepare": lambda: simulation.prepare(sc),
         "path sampling": lambda: path.sample(robot, ts, limits=sc.limits),
-        "  segments and time laws (Taylor jets of the tcp path)": lambda: path._jet(t),
+        "  segments and time laws (Taylor coefficients of the tcp path; lines compiled)": lambda: path._jet(t),
         "  closed-form inverse kinematics + unwrap": lambda: np.unwrap(kinematics.inverse(P.value, robot), axis=0),
         "  derivatives of the inverse kinematics (compiled)":
             lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l),
         "feed-forward": lambda: feedforward(sample, robot, ts),
         "  arm torque and its derivatives (compiled)": lambda: _kernel.arm_torque_derivatives(sample.qa, p),
-        "  deflection ODE (compiled)": lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
+        "  deflection ODE, with dq' and dq'' at the samples (compiled)":
+            lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
         "  motor friction (compiled)": lambda: _kernel.motor_friction(ff.qm_ref_dot, p),
-        "noise streams, initial state, sub-step rule": lambda: (
-            np.random.default_rng(1).standard_normal((t.size, 2)), np.random.default_rng(2).standard_normal((t.size, 2)),
-            dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot)),
+        "noise streams, initial state, sub-step rule": streams_and_state,
         "reference preparation (Taylor jets throughout)": lambda: simulation.prepare(sc, engine="reference"),
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
     share = (best["path sampling"] + best["feed-forward"]) / sim
+    rest = {  # the parts not timed alone, by difference
+        "path sampling": "  the rest, by difference: reachability, singularity and limit checks, derivative arrays",
+        "feed-forward": "  the rest, by difference: static deflection, motor reference and torque (NumPy)",
+    }
     lines = ["## Preparation: path sampling and feed-forward of sim1 on path A", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]
-    lines += [f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |" for k, v in best.items()]
+    stage = None
+    for k, v in best.items():
+        if not k.startswith("  ") and stage in rest:
+            inner = sum(best[j] for j in list(best)[list(best).index(stage) + 1:list(best).index(k)])
+            lines.append(f"| {rest[stage]} | {(best[stage] - inner) * 1e3:.2f} ms | "
+                         f"{100 * (best[stage] - inner) / sim:.1f} % |")
+        if not k.startswith("  "):
+            stage = k
+        lines.append(f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |")
     lines += ["", f"- path sampling + feed-forward: **{100 * share:.1f} %** of a warm simulate (target <= 25 %); "
               f"the whole preparation {100 * best['prepare'] / sim:.1f} %", ""]
     return lines
@@ -436,23 +454,32 @@ def section_simulate(rep: int) -> list[str]:
         "preparation (`prepare`: path, feed-forward, noise, initial state)": lambda: simulation.prepare(sc),
         "closed loop (parameters packed, compiled kernel)": lambda: simulation._closed_loop_compiled(prep),
         "dataset (`_dataset`)": lambda: simulation._dataset(prep, *out),
-        "  accelerometer: specific force (NumPy)": lambda: accelerometer.specific_force(qa, qa_dot, qa_ddot, robot),
-        "  tcp position: forward kinematics (NumPy)": lambda: kinematics.forward(qa, robot),
-        "  ground truth of the tcp force (off: zeros) and the offset": lambda: (np.zeros((t.size, 2)),
-                                                                             np.full((t.size, 2), sc.drift)),
-        "  settings as JSON (attribute)": lambda: json.dumps(sc.summary(), sort_keys=True),
+        "  tcp position and accelerometer, nominal and true mounting (compiled, one pass)":
+            lambda: _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
+                                          _kernel.pack_sensor(sc.mounting, robot.g)),
+        "  offset and measurement of the accelerometer, ground truth of the tcp force (off: zeros)":
+            lambda: (np.zeros((t.size, 2)), np.full((t.size, 2), sc.drift) + prep.acc_drift + prep.acc_noise),
+        "  dimension coordinates (time index, labels)": lambda: simulation._coordinates(t),
+        "  settings as JSON (computed once per scenario: the attribute)": lambda: sc.settings_json,
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
     dataset = best["dataset (`_dataset`)"]
-    best["  xarray Dataset and the rest (by difference)"] = dataset - sum(v for k, v in best.items() if k.startswith("  "))
+    best["  variables, attributes and the Dataset (by difference)"] = dataset - sum(
+        v for k, v in best.items() if k.startswith("  "))
     main_parts = sum(v for k, v in best.items() if not k.startswith("  "))
+    numpy_sensors = best_of({"numpy": lambda: (kinematics.forward(qa, robot),
+                                               accelerometer.specific_force(qa, qa_dot, qa_ddot, robot))}, rep)["numpy"]
     lines = ["## Where a warm `simulate(sim1, A)` spends its time", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]
     lines += [f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |" for k, v in best.items()]
-    lines += ["", f"- the three stages add up to {main_parts * 1e3:.1f} ms of the {sim * 1e3:.1f} ms; the preparation's "
-              "parts are in the next section; the ripples' and the chirp's ground truth come from the kernel, which "
-              "records what it adds into qm_meas and u_m", ""]
+    outside = sim - best["closed loop (parameters packed, compiled kernel)"]
+    lines += ["", f"- the three stages add up to {main_parts * 1e3:.1f} ms of the {sim * 1e3:.1f} ms; everything "
+              f"outside the compiled closed loop: **{outside * 1e3:.2f} ms**; the preparation's parts are in the next "
+              "section; the ripples' and the chirp's ground truth come from the kernel, which records what it adds "
+              "into qm_meas and u_m",
+              f"- the same tcp position and accelerometer by the readable NumPy functions (kinematics.forward, "
+              f"accelerometer.specific_force; equal to the bit): {numpy_sensors * 1e3:.2f} ms", ""]
     return lines
 
 
@@ -487,12 +514,13 @@ def section_length(readme: list[str]) -> list[str]:
 
 
 #: Packages a `flexarm run` to a .nc file should not need to import.
-HEAVY_IMPORTS = ("dask", "dask.array", "dask.dataframe", "distributed", "matplotlib", "scipy.io", "scipy.integrate", "pandas")
+HEAVY_IMPORTS = ("dask", "dask.array", "dask.dataframe", "distributed", "matplotlib", "scipy.io", "scipy.integrate",
+                 "scipy.optimize", "scipy.signal", "flexarm.estimators", "flexarm.learning", "flexarm.batch", "pandas")
 
 #: The steps of a `flexarm run` to .nc, timed one by one in a fresh process (argv: the output
 #: file): the imports in dependency order (each line the modules the earlier ones did not bring),
 #: numba's target (its typing and lowering registries, loaded on the first call of any compiled
-#: function, cached or not), the run (its kernels loaded from numba's disk cache), the write and
+#: function, cached or not; they import scipy.linalg, timed before them), the run (its kernels loaded from numba's disk cache), the write and
 #: the printed figures; a warm simulate for comparison; then the heavy packages imported.
 _RUN_STEPS = """
 import sys, time
@@ -511,9 +539,11 @@ import xarray
 lap("import xarray (pandas)")
 import flexarm.cli
 lap("import flexarm and its command line")
+import scipy.linalg.cython_blas
+lap("scipy.linalg, imported by numba's registries to check for BLAS (numba.np.linalg.ensure_blas)")
 from numba.core.registry import cpu_target
 cpu_target.target_context.refresh()
-lap("numba's target: typing and lowering registries (numba imports scipy.linalg for BLAS)")
+lap("numba's target: typing and lowering registries")
 from flexarm import io, metrics, scenario, simulate
 sc = scenario("sim1", "A")
 ds = simulate(sc)
@@ -529,6 +559,13 @@ for name, seconds in laps:
     print(f"{{seconds:.4f}} {{name}}")
 print(",".join(heavy))
 """
+
+
+def first_run_env() -> dict[str, str]:
+    """The environment of a command's first run, which fills the caches a second run finds:
+    numba's, and Python's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as a
+    user's first run would)."""
+    return {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
 def run_steps(out: str, repeat: int) -> tuple[dict[str, float], str]:
@@ -551,10 +588,8 @@ def section_command_line(repeat: int, readme: list[str]) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "r.nc")
         args = ["run", "--scenario", "sim1", "--path", "A", "--out", out]
-        # the first run fills the caches a second run finds: numba's, and Python's bytecode
-        # (written even where PYTHONDONTWRITEBYTECODE is set, as a user's first run would)
-        first_run_env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-        subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env)
+        # the first run fills the caches a second run finds
+        subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env())
         times, start = [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
@@ -581,7 +616,8 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     """`flexarm batch` of `runs` runs of sim2 on A, serial against local, as a user runs it.
 
     Wall times of the command (interpreter start and, for local, the worker pool included),
-    serial and local interleaved `repeat` times, each into a new directory; the load average
+    serial and local interleaved `repeat` times, each into a new directory, after a first small
+    batch (the caches a user's second batch finds); the load average
     before and after, the machine being shared; and, separately, the local pool's start-up:
     `map_runs` of two trivial items with two processes (the pool forked, one item sent to the
     worker and back, the pool shut down).
@@ -592,6 +628,11 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     times: dict[str, list[float]] = {"serial": [], "local": []}
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
+        # a first, small batch fills the caches a second finds (numba's, and Python's bytecode of
+        # the modules only a batch imports), as in section_command_line
+        subprocess.run([exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", "2", "--out",
+                        os.path.join(tmp, "first"), "--scheduler", "serial"], check=True, capture_output=True,
+                       env=first_run_env())
         for i in range(repeat):
             for sched in times:
                 cmd = [exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", str(runs), "--seed", "1",

@@ -617,3 +617,45 @@ def test_random_squares(cx, cz, side, steps):
     assert_kinematics_consistent(s, atol=1e-11)
     for k in range(1, 5):
         assert np.abs(s.qa[k, [0, -1]]).max() < 1e-9
+
+
+# -- the compiled line segment against its readable jet ----------------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    start=st.tuples(st.floats(0.5, 2.0), st.floats(-0.5, 1.5)),
+    end=st.tuples(st.floats(0.5, 2.0), st.floats(-0.5, 1.5)),
+    duration=st.floats(0.01, 20.0),
+    t0=st.floats(0.0, 100.0),
+    n=st.integers(1, 300),
+)
+def test_line_coefficients_equal_the_jet(start, end, duration, t0, n):
+    """The compiled line (engine "compiled") does the jet's operations in its order: equal to the bit,
+    before, inside and past the segment (the time law clips)."""
+    line = paths._Line(start, end, duration)
+    t = t0 + np.linspace(-0.1 * duration, 1.1 * duration, n)
+    out = np.full((n, 2, paths.ORDER + 1), np.nan)
+    line.coefficients(t, t0, out)
+    np.testing.assert_array_equal(out, line.jet(t - t0).c)
+
+
+def test_compiled_and_reference_path_jets_equal():
+    """Path A (holds and lines) and path B (a loop) sampled by either engine: the same bits."""
+    for name in ("A", "B"):
+        p = predefined(name)
+        t = np.arange(int(p.duration / TS) + 1) * TS
+        np.testing.assert_array_equal(p._jet(t, "compiled").c, p._jet(t, "reference").c)
+
+
+@settings(max_examples=20, deadline=None)
+@given(duration=st.floats(0.01, 50.0), n=st.integers(1, 200))
+def test_time_law_is_the_polynomial_and_its_derivatives(duration, n):
+    """The compiled Horner of time_law against numpy.polynomial's evaluation of the law's derivatives,
+    clipped outside [0, 1]."""
+    tau = np.linspace(-0.2, 1.2, n)
+    s = paths.time_law(tau, duration)
+    law = paths._LAW
+    for k in range(paths.ORDER + 1):
+        expected = law.deriv(k)(np.clip(tau, 0.0, 1.0)) / duration**k if k else law(np.clip(tau, 0.0, 1.0))
+        np.testing.assert_allclose(s[k], expected, rtol=1e-12, atol=1e-12 * 3000.0 / duration**k)

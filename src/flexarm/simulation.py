@@ -9,7 +9,6 @@ loop of this module) -> sensors and signals as an ``xarray.Dataset`` (docs/model
 from __future__ import annotations
 
 import functools
-import json
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -18,7 +17,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from . import __version__, _kernel, accelerometer, dynamics, kinematics
+from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
 from .errors import ParameterError, ScenarioError, SimulationError
@@ -109,7 +108,8 @@ def spring_frequency(robot: RobotParameters) -> float:
     between its motor and the arm; ``M_a`` is affine in ``sin qa2``, so its smallest eigenvalue
     is smallest at ``sin qa2 = +-1``). 457 rad/s at the nominal parameters.
     """
-    lam = min(_smallest_eigenvalue(dynamics.arm_mass_matrix([0.0, s * math.pi / 2], robot)) for s in (-1, 1))
+    poses = [[0.0, -math.pi / 2], [0.0, math.pi / 2]]
+    lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix(poses, robot))
     eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
     return float(math.sqrt(np.sum(np.asarray(robot.k_high) * (1.0 / lam + 1.0 / (jm * eta**2)))))
 
@@ -180,10 +180,11 @@ def prepare(
     q0, _ = dynamics.static_equilibrium(sample.qa[0, 0], robot)
     x0 = np.concatenate((q0, np.zeros(4)))
     n = sample.t.size
-    qm_rng, acc_rng, drift_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(sc.seed).spawn(len(STREAMS)))
+    # one seed per stream, spawned in STREAMS order; a generator only for a stream that is drawn
+    qm_seed, acc_seed, drift_seed = np.random.SeedSequence(sc.seed).spawn(len(STREAMS))
     if sc.noise is not None:
-        qm_noise = qm_rng.standard_normal((n, 2)) * sc.noise.sigma_qm
-        acc_noise = acc_rng.standard_normal((n, 2)) * sc.noise.sigma_acc
+        qm_noise = np.random.default_rng(qm_seed).standard_normal((n, 2)) * sc.noise.sigma_qm
+        acc_noise = np.random.default_rng(acc_seed).standard_normal((n, 2)) * sc.noise.sigma_acc
     else:
         qm_noise = acc_noise = np.zeros((n, 2))
     qm_ref, tau_ffw = ff.qm_ref, ff.tau_ffw
@@ -192,7 +193,10 @@ def prepare(
             raise ParameterError(f"corrections = {corrections!r}: must be a flexarm.Corrections or None")
         corrections.check(n, f"scenario {sc.name} on path {sc.path.name}")
         qm_ref, tau_ffw = qm_ref + corrections.qm_ref, tau_ffw + corrections.tau_ffw
-    acc_drift = sc.drift_walk.offset(n, ts, drift_rng) if sc.drift_walk is not None else np.zeros((n, 2))
+    if sc.drift_walk is not None:
+        acc_drift = sc.drift_walk.offset(n, ts, np.random.default_rng(drift_seed))
+    else:
+        acc_drift = np.zeros((n, 2))
     n_sub = substeps(ts, robot, tcp_accuracy=sc.tcp_accuracy)
     return Prepared(sc, robot, ffw_robot, sample, ff, x0, qm_noise, acc_noise, acc_drift, n_sub, corrections, qm_ref, tau_ffw)
 
@@ -375,18 +379,16 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
              tau_chirp, controller: str = BUILT_IN) -> xr.Dataset:
     """The run's signals from the closed loop's record: its rows QA ... TAU_CHIRP (flexarm._kernel), in order."""
     sc, robot = prep.scenario, prep.robot
-    acc = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot)
-    if sc.mounting is None:
-        acc_true_mount = acc
-    else:
-        acc_true_mount = accelerometer.specific_force(qa, qa_dot, qa_ddot, robot, sc.mounting)
+    # kinematics.forward and accelerometer.specific_force, compiled (equal to the bit)
+    tcp, acc, acc_true_mount = _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
+                                                     _kernel.pack_sensor(sc.mounting, robot.g))
     t = prep.sample.t
     off = np.zeros((t.size, 2))  # the ground truth of an effect that is off
     acc_offset = np.full((t.size, 2), sc.drift) + prep.acc_drift  # the drift and its walk
     acc_meas = acc_true_mount + acc_offset + prep.acc_noise
     values = {
         "P_ref": prep.sample.P[0],
-        "P": kinematics.forward(qa, robot),
+        "P": tcp,
         "qa_ref": prep.sample.qa[0],
         "qa": qa,
         "qa_dot": qa_dot,
@@ -411,13 +413,13 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
     # The signals are float64 NumPy arrays already: fastpath skips xarray's conversion, which
     # probes every array for a dask array and so imports dask.array (half a second of a
     # `flexarm run`) whenever dask is installed (xarray 2026.9, ``as_compatible_data``).
-    data_vars = {
+    variables = {
         name: xr.Variable(("t", dim), values[name], {"units": unit, "long_name": doc}, fastpath=True)
         for name, (dim, unit, doc) in SIGNALS.items()
     }
     if prep.corrections is not None:
         for name, (signal, unit, doc) in CORRECTION_SIGNALS.items():
-            data_vars[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
+            variables[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
                                           {"units": unit, "long_name": doc}, fastpath=True)
     attrs = {
         "title": f"flexarm simulation: scenario {sc.name}, path {sc.path.name}",
@@ -428,9 +430,17 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "ts": sc.ts,
         "controller": controller,
         "flexarm_version": __version__,
-        "settings": json.dumps(sc.summary(), sort_keys=True),
+        "settings": sc.settings_json,
     }
-    return xr.Dataset(data_vars, coords=_coordinates(t), attrs=attrs)
+    coords, indexes = _coordinates(t)
+    variables.update(coords)
+    dims = {"t": t.size, **{dim: len(labels) for dim, labels in COORDS.items()}}
+    # xarray's constructor merges and aligns its arguments, copying every variable twice (1 ms
+    # of a 13 ms simulate). These variables are new and aligned by construction (one time
+    # axis, the labels' indexes), so the dataset is assembled from them directly, as xarray's
+    # own operations assemble their results (Dataset._construct_direct). tests/test_simulation.py
+    # holds it identical to the constructor's dataset and to xarray's internal invariants.
+    return xr.Dataset._construct_direct(variables, set(coords), dims, attrs, indexes)
 
 
 @functools.cache
@@ -443,13 +453,13 @@ def _label_indexes() -> dict[str, xr.indexes.PandasIndex]:
     return indexes
 
 
-def _coordinates(t: np.ndarray) -> xr.Coordinates:
-    """The dimension coordinates with their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
+def _coordinates(t: np.ndarray) -> tuple[dict[str, xr.Variable], dict[str, xr.indexes.PandasIndex]]:
+    """The dimension coordinates and their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
 
-    Built from pandas indexes, which xarray takes as they are (from arrays it would probe them
-    for dask arrays, importing dask).
+    New variables for every dataset (a user may change their attributes), from pandas indexes,
+    which xarray takes as they are (from arrays it would probe them for dask arrays, importing dask).
     """
     indexes = {"t": xr.indexes.PandasIndex(pd.Index(t), "t"), **_label_indexes()}
     variables = {name: var for index in indexes.values() for name, var in index.create_variables().items()}
     variables["t"].attrs = {"units": "s", "long_name": "time"}
-    return xr.Coordinates(variables, indexes=indexes)
+    return variables, indexes
