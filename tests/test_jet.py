@@ -23,7 +23,9 @@ from finite_differences import fd_weights
 
 P0 = RobotParameters.nominal()
 SETTINGS = settings(max_examples=50, deadline=None)
-coef = st.floats(-1.0, 1.0, allow_nan=False)
+#: Polynomial coefficients; no subnormals, whose round-off floor ``eps * max|f|`` underflows to
+#: zero, so that one unit of the last place (5e-324) would exceed it.
+coef = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False)
 
 
 def poly_jet(polys, t0: float, order: int) -> Jet:
