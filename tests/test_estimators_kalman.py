@@ -54,18 +54,19 @@ def test_sensor_model_is_the_accelerometer_with_its_calibration_error():
     error and an offset, at random arm states, and the nominal sensor without them."""
     robot = flexarm.RobotParameters.nominal()
     rng = np.random.default_rng(1)
-    out = np.empty(2)
+    out, xk = np.empty(2), np.empty(8)
+    p = tuple(_kernel.pack_robot(robot).ravel())
     x = np.zeros(13)
     for _ in range(30):
         qa, qd, qdd = rng.uniform(-1, 1, 2), rng.uniform(-2, 2, 2), rng.uniform(-20, 20, 2)
         mounting = flexarm.Mounting(r=tuple(rng.uniform(-0.01, 0.01, 2)), dphi=rng.uniform(-0.05, 0.05))
         b = rng.uniform(-0.3, 0.3, 2)
         x[8:10], x[10], x[11:13] = b, mounting.dphi, mounting.r
-        args = (*qa, *qd, *qdd)
-        _kernel._filter_sensor(*args, x, 8, 10, robot.g, *robot.l, out)
+        kin = np.array([*qa, *qd, *qdd])
+        _kernel._filter_sensor(kin, x, 8, 10, p, _kernel.pack_sensor(None, robot.g), xk, out)
         ref = accelerometer.specific_force(qa, qd, qdd, robot, mounting) + b
         np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12)
-        _kernel._filter_sensor(*args, x, -1, -1, robot.g, *robot.l, out)
+        _kernel._filter_sensor(kin, x, -1, -1, p, _kernel.pack_sensor(None, robot.g), xk, out)
         np.testing.assert_allclose(out, accelerometer.specific_force(qa, qd, qdd, robot), rtol=1e-12, atol=1e-12)
 
 

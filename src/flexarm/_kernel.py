@@ -1131,30 +1131,20 @@ def _filter_dynamics(x: np.ndarray, tau_m: np.ndarray, nd: int, idm: int, p: np.
 
 
 @njit(cache=True)
-def _filter_sensor(qa1: float, qa2: float, w1: float, w2: float, a1: float, a2: float, x: np.ndarray,
-            ib: int, im: int, g: float, l1: float, l2: float, out: np.ndarray) -> None:
-    """The accelerometer reading (docs/model.md section 4) at arm angles, rates and accelerations.
+def _filter_sensor(kin: np.ndarray, x: np.ndarray, ib: int, im: int, pt, sensor: np.ndarray,  # noqa: ANN001
+                   xk: np.ndarray, out: np.ndarray) -> None:
+    """The accelerometer reading (docs/model.md section 4): :func:`_specific_force` at the arm
+    angles, rates and accelerations ``kin = (qa1, qa2, qa1', qa2', qa1'', qa2'')``.
 
-    With the mounting states x[im:im+3] = (dphi, rx, rz) (if im >= 0) and the offset x[ib:ib+2]
-    (if ib >= 0); otherwise the nominal sensor at the tcp.
+    With the mounting states x[im:im+3] = (dphi, rx, rz) (if im >= 0, written into ``sensor``,
+    packed as :func:`pack_sensor`) and the offset x[ib:ib+2] (if ib >= 0); otherwise the
+    sensor's own mounting (the nominal one at the tcp: zeros). ``pt``: the packed robot as a
+    flat tuple (:func:`_robot_values`); ``xk`` (8) is scratch.
     """
-    q12 = qa1 + qa2
-    s1, c1 = math.sin(qa1), math.cos(qa1)
-    s12, c12 = math.sin(q12), math.cos(q12)
-    w12 = (w1 + w2) * (w1 + w2)
-    px = (l1 * c1 - l2 * s12) * a1 - l2 * s12 * a2 - l1 * s1 * w1 * w1 - l2 * c12 * w12
-    pz = (-l1 * s1 - l2 * c12) * a1 - l2 * c12 * a2 - l1 * c1 * w1 * w1 + l2 * s12 * w12 + g
-    phi = q12
+    xk[0], xk[1], xk[4], xk[5] = kin[0], kin[1], kin[2], kin[3]
     if im >= 0:
-        rx, rz = x[im + 1], x[im + 2]
-        alpha = a1 + a2
-        # the sensor point P + R^T r: tangential alpha dR^T/dphi r and centripetal -phi'^2 R^T r
-        px += alpha * (-s12 * rx + c12 * rz) - w12 * (c12 * rx + s12 * rz)
-        pz += alpha * (-c12 * rx - s12 * rz) - w12 * (-s12 * rx + c12 * rz)
-        phi += x[im]
-    c, s = math.cos(phi), math.sin(phi)
-    out[0] = c * px - s * pz
-    out[1] = s * px + c * pz
+        sensor[S_DPHI], sensor[S_RX], sensor[S_RZ] = x[im], x[im + 1], x[im + 2]
+    out[0], out[1] = _specific_force(xk, kin[4], kin[5], pt, sensor)
     if ib >= 0:
         out[0] += x[ib]
         out[1] += x[ib + 1]
@@ -1224,7 +1214,10 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
     xps[0] = x
     if store:
         Pps[0] = P
-    l1, l2 = p[L, 0], p[L, 1]
+    pt = _robot_values(p)
+    sensor = np.zeros(N_SENSOR)
+    sensor[S_G] = g
+    xk = np.zeros(8)
     u = np.zeros(2)
     tau = np.zeros(2)
     fa = np.zeros(nd)
@@ -1266,11 +1259,11 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
                 A[i, j] = (fb[i] - fa[i]) / steps[j]
         # -- predicted measurements and their Jacobian --
         kin[0], kin[1], kin[2], kin[3], kin[4], kin[5] = x[0], x[1], x[4], x[5], fa[4], fa[5]
-        _filter_sensor(kin[0], kin[1], kin[2], kin[3], kin[4], kin[5], x, ib, im, g, l1, l2, sa)
+        _filter_sensor(kin, x, ib, im, pt, sensor, xk, sa)
         for j in range(6):
             kv[:] = kin
             kv[j] += kin_steps[j]
-            _filter_sensor(kv[0], kv[1], kv[2], kv[3], kv[4], kv[5], x, ib, im, g, l1, l2, sb)
+            _filter_sensor(kv, x, ib, im, pt, sensor, xk, sb)
             dk[0, j] = (sb[0] - sa[0]) / kin_steps[j]
             dk[1, j] = (sb[1] - sa[1]) / kin_steps[j]
         H[:, :] = 0.0
@@ -1288,7 +1281,7 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
             for j in range(3):
                 xq[:] = x
                 xq[im + j] += mount_steps[j]
-                _filter_sensor(kin[0], kin[1], kin[2], kin[3], kin[4], kin[5], xq, ib, im, g, l1, l2, sb)
+                _filter_sensor(kin, xq, ib, im, pt, sensor, xk, sb)
                 H[2, im + j] = (sb[0] - sa[0]) / mount_steps[j]
                 H[3, im + j] = (sb[1] - sa[1]) / mount_steps[j]
         for i in range(2):  # motor-angle rows
