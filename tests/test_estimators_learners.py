@@ -26,6 +26,11 @@ def sim2_d():
     return record("sim2", "D")
 
 
+@pytest.fixture(scope="module")
+def sim2_d_fit(sim2_d):
+    return learners.fit_model(sim2_d[2])
+
+
 def test_scaled_model_scales_each_joints_own_parameters():
     model = flexarm.RobotParameters.nominal()
     out = learners.scaled_model(model, ("k_1", "f_2", "d_2", "m_1"), (0.5, 2.0, 3.0, 1.1))
@@ -48,13 +53,13 @@ def test_scaled_model_scales_each_joints_own_parameters():
         learners.fit_model(None, parameters=("k", "k"))  # refused before it looks at the record
 
 
-def test_fit_learns_sim2s_stiffness_and_friction(sim2_d):
+def test_fit_learns_sim2s_stiffness_and_friction(sim2_d, sim2_d_fit):
     """sim2 D: the stiffness to 0.05 % (measured 0.83333, 0.83337 against 1/1.2 = 0.83333) and
     the friction to 1 % (measured 0.6688, 0.6681 against 0.6667), each within three of its own
     standard deviations; damping and masses, which the model has right, are not fitted (the
     score test finds nothing for them to explain)."""
     _, _, inp = sim2_d
-    fit = learners.fit_model(inp)
+    fit = sim2_d_fit
     assert fit.names == ("k_1", "k_2", "f_1", "f_2")
     truth = np.array([1 / 1.2, 1 / 1.2, 1 / 1.5, 1 / 1.5])
     np.testing.assert_allclose(fit.scale[:2], truth[:2], rtol=5e-4)
@@ -62,6 +67,38 @@ def test_fit_learns_sim2s_stiffness_and_friction(sim2_d):
     assert np.all(np.abs(np.log(fit.scale / truth)) < 3 * fit.sigma), (fit.scale, fit.sigma)
     assert fit.mean_white2 < 1.3  # the innovations are consistent again (55 on the given model)
     assert fit.model == learners.scaled_model(inp.model, fit.names, fit.scale)
+
+
+def test_fit_is_the_same_whatever_the_threads(sim2_d, sim2_d_fit, monkeypatch):
+    """The filter passes run in parallel threads; on one thread the fit is the same, bit for bit
+    (the trials are chosen by their values, in a fixed order, never by which finishes first)."""
+    monkeypatch.setattr(learners, "_workers", lambda: 1)
+    serial = learners.fit_model(sim2_d[2])
+    assert serial.names == sim2_d_fit.names and serial.evaluations == sim2_d_fit.evaluations
+    np.testing.assert_array_equal(serial.scale, sim2_d_fit.scale)
+    np.testing.assert_array_equal(serial.log_cov, sim2_d_fit.log_cov)
+
+
+def test_gauss_newton_solves_a_nonlinear_least_squares_problem():
+    """Rosenbrock's residuals (10 (y - x^2), 1 - x), minimum 0 at (1, 1), from (-1.2, 1), with
+    an exact Jacobian; and a linear problem in one step."""
+    def f(x):  # noqa: ANN001, ANN202
+        return np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+    def jac(x, r):  # noqa: ANN001, ANN202
+        return np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])
+
+    calls = []
+    sol = learners._gauss_newton(np.array([-1.2, 1.0]), f(np.array([-1.2, 1.0])),
+                                 lambda points: calls.append(len(points)) or [f(x) for x in points], jac)
+    np.testing.assert_allclose(sol.x, [1.0, 1.0], atol=1e-6)
+    assert set(calls) == {len(learners.STEP_LENGTHS)}
+    A, b = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 7.0]]), np.array([1.0, -1.0, 2.0])
+    calls.clear()
+    sol = learners._gauss_newton(np.zeros(2), -b, lambda points: calls.append(1) or [A @ x - b for x in points],
+                                 lambda x, r: A)
+    np.testing.assert_allclose(sol.x, np.linalg.lstsq(A, b, rcond=None)[0], rtol=1e-12)
+    assert len(calls) == 1
 
 
 def test_rts_fit_reaches_micrometres_on_sim2(sim2_d, monkeypatch):

@@ -10,8 +10,8 @@ controller's model (:data:`FIT_PARAMETERS`), chosen to minimise
 
 the calibrating filter's whitened innovations over the record (the negative log-likelihood
 without the log-determinant term, which changes by less than 0.1 % of it over the range of
-interest) plus a weak prior. ``scipy.optimize.least_squares`` does the outer fit on
-``log theta``; the filter passes are compiled and run in parallel threads for the Jacobian.
+interest) plus a weak prior. Gauss-Newton steps on ``log theta`` do the outer fit; the filter
+passes are compiled and run in parallel threads, for the Jacobian and for two step lengths.
 
 :func:`ekf_fit` is the calibrating filter on the fitted model (causal given the fit: fit once
 on a record, then pass ``model=fit.model`` to :func:`~flexarm.estimators.kalman.ekf_cal` inside
@@ -22,12 +22,11 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .. import kinematics
 from ..errors import EstimatorError, ParameterError
@@ -64,9 +63,22 @@ PRIOR_LOG_SIGMA = 0.5
 #: Step of the forward differences in log theta: changes the tcp by ~0.3 um through the
 #: stiffness, well above the filter's round-off (~1e-4 um).
 LOG_STEP = 1e-4
-#: Convergence: relative change of the cost and of log theta between iterations.
-FTOL = 1e-8
-XTOL = 1e-6
+#: Multiples of the Gauss-Newton step tried in each iteration, the filter passes in parallel: on
+#: sim2 the friction's factors move by a third to a half of the remaining way per step (the
+#: Coulomb friction makes the innovations far from linear in them), so twice the step is often
+#: better; on two cores the second trial costs no wall time (seeds 0-4, paths A and D: 8-9
+#: iterations on A where scipy's trust region took 11-15 on the same optimum).
+STEP_LENGTHS = (1.0, 2.0)
+#: Where neither trial lowers the cost, both are shortened by this factor, down to
+#: :data:`MIN_STEP_FRACTION` of the Gauss-Newton step (then the fit has converged as far as
+#: the filter's round-off lets it).
+STEP_SHRINK = 0.25
+MIN_STEP_FRACTION = 1e-3
+#: Convergence: the Gauss-Newton model predicts the cost (a chi-square in whitened innovations)
+#: would fall by less than this: the remaining step is ~0.03 of the factors' standard deviation.
+PREDICTED_DECREASE_TOL = 1e-3
+#: A bound on the iterations (converged fits take 4-10).
+MAX_ITERATIONS = 50
 #: Length of the blocks over which the sandwich covariance sums the score [s]: one period of the
 #: slowest flexible mode (~10 Hz), over which the score's contributions are correlated.
 SCORE_BLOCK = 0.1
@@ -182,46 +194,36 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     nz = noise if noise is not None else ekf_noise(inp, calibrating=True)
     n_white = 4 * inp.n
     count = [0]
-    last: dict[bytes, np.ndarray] = {}  # least_squares asks for the residuals, then the Jacobian, at a point
 
     def residuals(log_theta: np.ndarray) -> np.ndarray:
-        key = log_theta.tobytes()
-        if key in last:
-            return last[key]
-        count[0] += 1
         try:
             model = scaled_model(inp.model, names[: log_theta.size], np.exp(log_theta))
             white = run_filter(inp, CALIBRATING, nz, model=model, name="fit").white.ravel()
         except EstimatorError:
             white = np.full(n_white, _DIVERGED)
-        r = np.concatenate((white, log_theta / PRIOR_LOG_SIGMA))
-        if len(last) > 2 * len(names):
-            last.clear()
-        last[key] = r
-        return r
+        return np.concatenate((white, log_theta / PRIOR_LOG_SIGMA))
 
     with ThreadPoolExecutor(_workers()) as pool:
 
-        def jacobian(log_theta: np.ndarray, r0: np.ndarray | None = None, columns: int = 0) -> np.ndarray:
-            """Forward differences in the last ``columns`` factors (all by default), in parallel."""
+        def evaluate(points: list[np.ndarray]) -> list[np.ndarray]:
+            """The residuals at each point, the filter passes in parallel (in order: deterministic)."""
+            count[0] += len(points)
+            return list(pool.map(residuals, points))
+
+        def jacobian(log_theta: np.ndarray, r0: np.ndarray, columns: int) -> np.ndarray:
+            """Forward differences in the last ``columns`` factors at ``log_theta`` (residuals ``r0``)."""
             p = log_theta.size
-            columns = columns or p
-            points = [log_theta + LOG_STEP * e for e in np.eye(p)[p - columns:]]
-            if r0 is None:
-                r0, *rs = pool.map(residuals, [log_theta, *points])
-            else:
-                rs = list(pool.map(residuals, points))
+            rs = evaluate([log_theta + LOG_STEP * e for e in np.eye(p)[p - columns:]])
             return np.column_stack([(r - r0) / LOG_STEP for r in rs])
 
-        def solve(start: np.ndarray):  # noqa: ANN202
-            return least_squares(residuals, start, jac=jacobian, x_scale=np.full(start.size, 0.1),
-                                 ftol=FTOL, xtol=XTOL, method="trf")
+        def solve(start: np.ndarray, r0: np.ndarray, J: np.ndarray | None = None) -> _Solution:
+            return _gauss_newton(start, r0, evaluate, lambda x, r: jacobian(x, r, x.size), J)
 
         start = np.zeros(n_base)
-        r0 = residuals(start)
+        r0, = evaluate([start])
         if np.all(r0[:n_white] == _DIVERGED):
             raise EstimatorError("fit: the calibrating filter diverges on the controller's own model")
-        sol = solve(start)
+        sol = solve(start, r0)
         decrease = math.nan
         if len(names) > n_base:
             wide = np.concatenate((sol.x, np.zeros(len(names) - n_base)))
@@ -231,12 +233,59 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
             step = np.linalg.lstsq(J, r, rcond=None)[0]
             decrease = float(r @ r - (r - J @ step) @ (r - J @ step))
             if decrease > (len(names) - n_base) * math.log(n_white):
-                sol = solve(wide)
+                sol = solve(wide, r, J)
     names = names[: sol.x.size]
     white2 = float(np.mean(sol.fun[:n_white] ** 2))
     log_cov = _sandwich(sol.jac, sol.fun, n_white, max(1, round(SCORE_BLOCK / inp.ts)))
     scale = np.exp(sol.x)
     return ModelFit(names, scale, log_cov, scaled_model(inp.model, names, scale), white2, count[0], decrease)
+
+
+@dataclass(frozen=True)
+class _Solution:
+    """A least-squares solution: the point ``x``, its residuals ``fun`` and their Jacobian ``jac``."""
+
+    x: np.ndarray
+    fun: np.ndarray
+    jac: np.ndarray
+
+
+def _gauss_newton(x: np.ndarray, r: np.ndarray, evaluate: Callable[[list[np.ndarray]], list[np.ndarray]],
+                  jacobian: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                  J: np.ndarray | None = None) -> _Solution:
+    """Minimise ``|r(x)|^2`` from ``x`` (residuals ``r``; Jacobian ``J`` there, if known) by
+    Gauss-Newton steps with a parallel choice of length.
+
+    Each iteration solves the linearised problem for the step ``s``, evaluates the residuals at
+    ``x + a s`` for each ``a`` of :data:`STEP_LENGTHS` together (``evaluate`` runs the filter
+    passes in parallel) and takes the lowest cost; where none is lower than at ``x``, the
+    lengths shrink by :data:`STEP_SHRINK`. It stops when the linearised decrease falls below
+    :data:`PREDICTED_DECREASE_TOL`, when no length down to :data:`MIN_STEP_FRACTION` helps, or
+    after :data:`MAX_ITERATIONS`. (``scipy.optimize.least_squares`` tries one point at a time,
+    which leaves the second core idle while the residuals at a trial point are computed.)
+    The choices depend only on the residuals' values: the result is the same whatever the
+    threads' timing or number.
+    """
+    J = jacobian(x, r) if J is None else J
+    for _ in range(MAX_ITERATIONS):
+        s = np.linalg.lstsq(J, -r, rcond=None)[0]
+        cost = float(r @ r)
+        if cost - float((r + J @ s) @ (r + J @ s)) < PREDICTED_DECREASE_TOL:
+            break
+        fraction, best = 1.0, None
+        while best is None and fraction >= MIN_STEP_FRACTION:
+            points = [x + fraction * a * s for a in STEP_LENGTHS]
+            trials = evaluate(points)
+            costs = [float(t @ t) for t in trials]
+            i = int(np.argmin(costs))
+            if costs[i] < cost:
+                best = points[i], trials[i]
+            fraction *= STEP_SHRINK
+        if best is None:
+            break
+        x, r = best
+        J = jacobian(x, r)
+    return _Solution(x, r, J)
 
 
 def _sandwich(J: np.ndarray, r: np.ndarray, n_white: int, block: int) -> np.ndarray:
