@@ -51,13 +51,17 @@ def test_scaled_model_scales_each_joints_own_parameters():
         learners.scaled_model(model, ("d_1",), (-1.0,))
     with pytest.raises(EstimatorError, match="give distinct groups"):
         learners.fit_model(None, parameters=("k", "k"))  # refused before it looks at the record
+    with pytest.raises(EstimatorError, match="give distinct groups"):
+        learners.fit_model(None, extensions=(("d", "m"), ("m",)))
+    with pytest.raises(EstimatorError, match="give stages of groups"):
+        learners.fit_model(None, extensions=("d", "m"))
 
 
 def test_fit_learns_sim2s_stiffness_and_friction(sim2_d, sim2_d_fit):
     """sim2 D: the stiffness to 0.05 % (measured 0.83333, 0.83337 against 1/1.2 = 0.83333) and
     the friction to 1 % (measured 0.6688, 0.6681 against 0.6667), each within three of its own
-    standard deviations; damping and masses, which the model has right, are not fitted (the
-    score test finds nothing for them to explain)."""
+    standard deviations; damping and masses, and the shape, which the model has right, are not
+    fitted (the score test finds nothing for them to explain)."""
     _, _, inp = sim2_d
     fit = sim2_d_fit
     assert fit.names == ("k_1", "k_2", "f_1", "f_2")
@@ -66,6 +70,9 @@ def test_fit_learns_sim2s_stiffness_and_friction(sim2_d, sim2_d_fit):
     np.testing.assert_allclose(fit.scale[2:], truth[2:], rtol=1e-2)
     assert np.all(np.abs(np.log(fit.scale / truth)) < 3 * fit.sigma), (fit.scale, fit.sigma)
     assert fit.mean_white2 < 1.3  # the innovations are consistent again (55 on the given model)
+    # neither stage of the score test asks for more (measured 1.2 and 17.5 against 4 and 8 ln(4 n))
+    price = np.log(4 * inp.n) * np.array([4, 8])
+    assert len(fit.extension_gains) == 2 and np.all(np.array(fit.extension_gains) < price / 2), fit.extension_gains
     assert fit.model == learners.scaled_model(inp.model, fit.names, fit.scale)
 
 

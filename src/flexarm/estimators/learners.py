@@ -34,7 +34,7 @@ from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
 from .kalman import CALIBRATING, EkfNoise, ekf_noise, run_filter, tcp_covariance
 
-__all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "GROUPS", "ModelFit", "fit_model", "scaled_model", "ekf_fit", "rts_fit"]
+__all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "EXTENSIONS", "GROUPS", "ModelFit", "fit_model", "scaled_model", "ekf_fit", "rts_fit"]
 
 #: The groups of model parameters the learner scales, one factor per joint (link masses: per
 #: link), and the :class:`~flexarm.parameters.RobotParameters` fields each factor multiplies.
@@ -49,13 +49,13 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "alpha": ("alpha",),  # and Coulomb smoothing rate
 }
 #: The groups always fitted: stiffness and friction (the friction's error otherwise biases the
-#: stiffness), and those fitted where the record asks for them (:func:`fit_model`).
+#: stiffness), and those fitted where the record asks for them (:func:`fit_model`), in two
+#: stages: the damping and the masses, then the spring's and the friction's shape (whose score
+#: test notices a misfit the first groups cannot explain: docs/estimators.md, the learners).
 FIT_PARAMETERS = ("k", "f")
 EXTENSION = ("d", "m")
-#: The shape of the spring and of the friction: not in the default extension (its score test
-#: costs 8 more filter passes on every record), but ``fit_model(inp, extension=EXTENSION + SHAPE)``
-#: learns a shape error where the record shows one (docs/estimators.md, the learners' limits).
 SHAPE = ("psi", "mu", "beta", "alpha")
+EXTENSIONS = (EXTENSION, SHAPE)
 #: Prior standard deviation of each log scale factor: a factor e^0.5 ~ 1.65 at one sigma, wide
 #: against the model errors of interest (20 % stiffness, 50 % friction), so it only holds a
 #: factor that the record cannot determine (e.g. the damping on a path with little vibration).
@@ -106,9 +106,9 @@ class ModelFit:
         Mean square of the filter's whitened innovations at the fit (1 where its model is right).
     evaluations : int
         Filter passes run.
-    extension_gain : float
-        The score test's predicted decrease of the cost with the extension's factors free too
-        (NaN without an extension); they were fitted if it exceeded ``ln(4 n)`` per factor.
+    extension_gains : tuple of float
+        Per stage of extensions, the score test's predicted decrease of the cost with the
+        stage's factors free too; they were fitted if it exceeded ``ln(4 n)`` per factor.
     """
 
     names: tuple[str, ...]
@@ -117,7 +117,7 @@ class ModelFit:
     model: RobotParameters
     mean_white2: float
     evaluations: int
-    extension_gain: float = math.nan
+    extension_gains: tuple[float, ...] = ()
 
     @property
     def sigma(self) -> np.ndarray:
@@ -163,16 +163,17 @@ def _workers() -> int:
 
 def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
               parameters: Sequence[str] = FIT_PARAMETERS,
-              extension: Sequence[str] = EXTENSION) -> ModelFit:
+              extensions: Sequence[Sequence[str]] = EXTENSIONS) -> ModelFit:
     """Fit scale factors of the controller's model to the record by maximum likelihood.
 
-    First the factors of ``parameters`` (stiffness and friction per joint, by default); then a
-    score test asks whether the factors of ``extension`` (damping per joint, mass per link)
-    would explain the record better: if the Gauss-Newton prediction of the cost's decrease with
-    them free exceeds the Bayesian information criterion's price, ``ln(4 n)`` per factor, they
-    are fitted too. So a model error in the damping or the masses is learnt where the record
-    shows it, and otherwise the poorly determined factors are left at 1 instead of adding their
-    noise (docs/estimators.md).
+    First the factors of ``parameters`` (stiffness and friction per joint, by default); then,
+    for each stage of ``extensions`` in turn (damping per joint and mass per link; then the
+    spring's and the friction's shape), a score test asks whether its factors would explain the
+    record better: if the Gauss-Newton prediction of the cost's decrease with them free exceeds
+    the Bayesian information criterion's price, ``ln(4 n)`` per factor, they are fitted too. So
+    a model error in these is learnt where the record shows it (the innovations the fitted
+    model leaves are the evidence), and otherwise the poorly determined factors are left at 1
+    instead of adding their noise (docs/estimators.md).
 
     Parameters
     ----------
@@ -180,24 +181,29 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
         The record.
     noise : EkfNoise, optional
         The calibrating filter's settings (default :func:`ekf_noise` ``calibrating=True``).
-    parameters, extension : sequence of str
-        Groups of :data:`GROUPS`, one factor per joint each: always fitted, and fitted where
-        the record asks for them (``extension=()``: never).
+    parameters : sequence of str
+        Groups of :data:`GROUPS`, one factor per joint each, always fitted.
+    extensions : sequence of sequences of str
+        Stages of groups, each tested in turn and fitted where the record asks for them
+        (``extensions=()``: never).
 
     Raises
     ------
     EstimatorError
         Unknown or repeated groups, or the filter diverges on the controller's own model.
     """
-    names = _factor_names(tuple(parameters) + tuple(extension))
-    n_base = 2 * len(tuple(parameters))
+    if any(isinstance(stage, str) for stage in extensions):
+        raise EstimatorError(f"extensions = {tuple(extensions)!r}: give stages of groups, e.g. (('d', 'm'),)")
+    stages = [_factor_names(tuple(stage)) for stage in extensions]
+    names = _factor_names(tuple(parameters) + tuple(g for stage in extensions for g in stage))
+    active = list(names[: 2 * len(tuple(parameters))])  # the factors of the current problem, in order
     nz = noise if noise is not None else ekf_noise(inp, calibrating=True)
     n_white = 4 * inp.n
     count = [0]
 
     def residuals(log_theta: np.ndarray) -> np.ndarray:
         try:
-            model = scaled_model(inp.model, names[: log_theta.size], np.exp(log_theta))
+            model = scaled_model(inp.model, active, np.exp(log_theta))
             white = run_filter(inp, CALIBRATING, nz, model=model, name="fit").white.ravel()
         except EstimatorError:
             white = np.full(n_white, _DIVERGED)
@@ -219,26 +225,29 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
         def solve(start: np.ndarray, r0: np.ndarray, J: np.ndarray | None = None) -> _Solution:
             return _gauss_newton(start, r0, evaluate, lambda x, r: jacobian(x, r, x.size), J)
 
-        start = np.zeros(n_base)
+        start = np.zeros(len(active))
         r0, = evaluate([start])
         if np.all(r0[:n_white] == _DIVERGED):
             raise EstimatorError("fit: the calibrating filter diverges on the controller's own model")
         sol = solve(start, r0)
-        decrease = math.nan
-        if len(names) > n_base:
-            wide = np.concatenate((sol.x, np.zeros(len(names) - n_base)))
-            r = np.concatenate((sol.fun, np.zeros(len(names) - n_base)))
-            J = np.column_stack((np.vstack((sol.jac, np.zeros((len(names) - n_base, n_base)))),
-                                 jacobian(wide, r, len(names) - n_base)))
+        gains = []
+        for stage in stages:  # the score test: one Jacobian in the stage's factors, at 1
+            fitted, k = len(active), len(stage)
+            active.extend(stage)
+            wide = np.concatenate((sol.x, np.zeros(k)))
+            r = np.concatenate((sol.fun, np.zeros(k)))
+            J = np.column_stack((np.vstack((sol.jac, np.zeros((k, fitted)))), jacobian(wide, r, k)))
             step = np.linalg.lstsq(J, r, rcond=None)[0]
-            decrease = float(r @ r - (r - J @ step) @ (r - J @ step))
-            if decrease > (len(names) - n_base) * math.log(n_white):
+            gains.append(float(r @ r - (r - J @ step) @ (r - J @ step)))
+            if gains[-1] > k * math.log(n_white):
                 sol = solve(wide, r, J)
-    names = names[: sol.x.size]
+            else:
+                del active[fitted:]
+    names = tuple(active)
     white2 = float(np.mean(sol.fun[:n_white] ** 2))
     log_cov = _sandwich(sol.jac, sol.fun, n_white, max(1, round(SCORE_BLOCK / inp.ts)))
     scale = np.exp(sol.x)
-    return ModelFit(names, scale, log_cov, scaled_model(inp.model, names, scale), white2, count[0], decrease)
+    return ModelFit(names, scale, log_cov, scaled_model(inp.model, names, scale), white2, count[0], tuple(gains))
 
 
 @dataclass(frozen=True)
