@@ -32,6 +32,7 @@ import sys
 import tempfile
 import time
 import tracemalloc
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -619,13 +620,18 @@ def section_test_suite(readme: list[str]) -> list[str]:
 #: Seeds of the estimator figures (the targets are means over seeds 0-4; settings were chosen
 #: on seeds 0-9, the independent check uses others).
 ESTIMATOR_SEEDS = range(5)
-#: Model errors outside what the learners always fit: the issue's example (damping and masses,
-#: which their score test may add) and one outside even that (the spring's and the friction's
-#: shape: psi, mu_k, beta, alpha, which the learners fit only when asked to, learners.SHAPE).
+#: Model errors outside what the learners always fit (stiffness and friction): the issue's
+#: example (damping and masses, the first stage of their score test) and the spring's and the
+#: friction's shape (psi, mu_k, beta, alpha: the second stage, learners.SHAPE).
 OUT_OF_FAMILY = {
     "sim1+d20m10": flexarm.effects.ModelError(d=0.2, m=0.1),
     "sim1+shape": flexarm.effects.ModelError(psi=0.2, mu_k=0.1, beta=0.2, alpha=-0.2),
 }
+
+
+#: The estimators of the README's table: the strongest baseline, the plain filter, the best
+#: calibrating estimator and the best learning one.
+README_ESTIMATORS = ("motor-deflection", "ekf", "rts-cal", "rts-fit")
 
 
 def section_estimators(quick: bool, readme: list[str]) -> list[str]:
@@ -679,17 +685,22 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
     say(f"Mean over paths A-D and {seed_text} of the tcp RMSE [um] (and of the mean NEES):")
     say()
     scen_names = list(dict.fromkeys(r["scenario"] for r in summary))
-    say("| estimator | " + " | ".join(scen_names) + " |")
-    say("|---|" + "---|" * len(scen_names))
-    for n in ESTIMATORS:
-        cells = []
-        for scen in scen_names:
-            rs = [mean[(scen, p, n)] for p in paths_]
-            cell = f"{np.mean([r['rmse_mm'] for r in rs]) * 1e3:.3g}"
-            if rs[0]["nees"] is not None:
-                cell += f" ({np.mean([r['nees'] for r in rs]):.3g})"
-            cells.append(cell)
-        say(f"| `{n}` | " + " | ".join(cells) + " |")
+
+    def scenario_table(names: Sequence[str], with_nees: bool) -> list[str]:
+        """The mean over paths of each estimator's tcp RMSE [um] (and mean NEES) per scenario."""
+        table = ["| estimator | " + " | ".join(scen_names) + " |", "|---|" + "---|" * len(scen_names)]
+        for n in names:
+            cells = []
+            for scen in scen_names:
+                rs = [mean[(scen, p, n)] for p in paths_]
+                cell = f"{np.mean([r['rmse_mm'] for r in rs]) * 1e3:.3g}"
+                if with_nees and rs[0]["nees"] is not None:
+                    cell += f" ({np.mean([r['nees'] for r in rs]):.3g})"
+                cells.append(cell)
+            table.append(f"| `{n}` | " + " | ".join(cells) + " |")
+        return table
+
+    lines.extend(scenario_table(ESTIMATORS, with_nees=True))
     say()
     say("### Targets (issue 12), means over " + seed_text)
     say()
@@ -728,12 +739,12 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
             "learners add the fit's uncertainty to this covariance.")
         say()
     oof_summary = {(r["scenario"], r["path"], r["estimator"]): r for r in aggregate(oof)}
-    say("### Model errors outside the learnt family (sim1's sensors, the controller's model wrong)")
+    say("### Model errors outside the family the learners always fit (sim1's sensors, the controller's model wrong)")
     say()
-    say("`sim1+d20m10`: +20 % gear damping and +10 % link masses (the issue's example: the learners always "
-        "fit stiffness and friction, and add damping and masses where their score test asks for them). "
-        "`sim1+shape`: +20 % psi, +10 % mu_k, +20 % beta, -20 % alpha (the spring's and the friction's "
-        f"shape, which no built-in learner fits). tcp RMSE [um], mean over {seed_text}, and mean NEES:")
+    say("`sim1+d20m10`: +20 % gear damping and +10 % link masses (the issue's example). `sim1+shape`: +20 % psi, "
+        "+10 % mu_k, +20 % beta, -20 % alpha (the spring's and the friction's shape). The learners always fit "
+        "stiffness and friction; their score test, in two stages, adds damping and masses, then the shape, where "
+        f"the innovations the fit leaves ask for them. tcp RMSE [um], mean over {seed_text}, and mean NEES:")
     say()
     say("| case | path | " + " | ".join(oof_names) + " |")
     say("|---|---|" + "---|" * len(oof_names))
@@ -755,11 +766,10 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
                 f"(target <= 10: {'reached' if nees <= 10 else 'not reached'})")
     say()
     if oof_missed:
-        say("Where the NEES target of a model error outside the family is not reached, the fit's innovations "
-            "show the misfit but not by how much the covariance is too small: scaling it by their mean square or "
-            "their long-run variance would leave the NEES at about 6-550 (docs/estimators.md, the learners' "
-            "limits); not done. Fitting the shape too (`fit_model(inp, extension=EXTENSION + SHAPE)`) learns it "
-            "(`sim1+shape`, seed 0: 3.8 um on A, 1.5 um on D, NEES 1.24 and 1.52); not the default.")
+        say("Where the NEES target of a model error is not reached, the score test did not ask for the factors "
+            "that explain it; a model error outside every group of `learners.GROUPS` is not learnt, and scaling "
+            "the covariance by the innovations' mean square or long-run variance would not make it honest "
+            "(docs/estimators.md, the learners' limits).")
         say()
     # the plain filter's own covariance, which its estimate does not report
     q = []
@@ -792,7 +802,10 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
                "on sim1 the best estimator's tcp RMSE is " + ", ".join(f"{p} {ratios[p]:.3f}" for p in paths_)
                + " of motor-deflection's (path, ratio; mean over " + seed_text + ")",
                f"- the learner `rts-fit` scores one sim2 record in {min(times.values()):.1f}-{max(times.values()):.1f} s "
-               "(fit, smoother and the fit's uncertainty)"]
+               "(fit, smoother and the fit's uncertainty)",
+               f"- the mean tcp RMSE [um] over paths A-D and {seed_text} of the strongest baseline, the plain filter, "
+               "the calibrating smoother and the learning one:",
+               "", *(f"  {row}" for row in scenario_table(README_ESTIMATORS, with_nees=False)), ""]
     return lines
 
 
