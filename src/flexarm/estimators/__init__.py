@@ -34,8 +34,8 @@ Built-in estimators (:data:`ESTIMATORS`; docs/estimators.md gives each one's mod
     and a motor-torque disturbance. With the tcp covariance.
 ``ekf-fit``, ``rts-fit``
     The same on a model fitted to the record by maximum likelihood (stiffness and friction per
-    joint; damping and masses where the record asks for them): the learners. With the tcp
-    covariance, the fit's uncertainty included.
+    joint; damping and masses, then the spring's and the friction's shape, where the record asks
+    for them): the learners. With the tcp covariance, the fit's uncertainty included.
 
 :func:`score` runs scenarios, paths and seeds, applies estimators and returns one row per
 (estimator, scenario, path, seed) with the tcp RMSE and maximum error and, for estimates with a
