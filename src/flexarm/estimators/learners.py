@@ -66,8 +66,8 @@ LOG_STEP = 1e-4
 #: Multiples of the Gauss-Newton step tried in each iteration, the filter passes in parallel: on
 #: sim2 the friction's factors move by a third to a half of the remaining way per step (the
 #: Coulomb friction makes the innovations far from linear in them), so twice the step is often
-#: better; on two cores the second trial costs no wall time (seeds 0-4, paths A and D: 8-9
-#: iterations on A where scipy's trust region took 11-15 on the same optimum).
+#: better; on two cores the second trial costs no wall time (sim2 A, seeds 0 and 1: 8 and 9
+#: iterations where scipy's trust region took 15 and 11, to the same optimum).
 STEP_LENGTHS = (1.0, 2.0)
 #: Where neither trial lowers the cost, both are shortened by this factor, down to
 #: :data:`MIN_STEP_FRACTION` of the Gauss-Newton step (then the fit has converged as far as
