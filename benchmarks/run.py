@@ -42,6 +42,7 @@ import flexarm
 from flexarm import _kernel, accelerometer, dynamics, effects, kinematics, paths, simulation
 from flexarm.controllers import Pid
 from flexarm.feedforward import feedforward
+from flexarm.scenarios import TCP_ACCURACY
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_loop  # noqa: E402  (benchmarks/minimal_loop.py, the yardstick)
@@ -56,16 +57,16 @@ README_END = "<!-- /benchmarks -->"
 CONVERGED = 64
 
 
-def best_of(fns: dict, repeat: int) -> dict[str, float]:
-    """Minimum wall time [s] of each callable over ``repeat`` interleaved rounds."""
+def best_of(fns: dict, repeat: int, *, clock=time.perf_counter) -> dict[str, float]:
+    """Minimum time [s] of each callable over ``repeat`` interleaved rounds (wall time unless ``clock``)."""
     best = {k: math.inf for k in fns}
     for f in fns.values():
         f()
     for _ in range(repeat):
         for k, f in fns.items():
-            t0 = time.perf_counter()
+            t0 = clock()
             f()
-            best[k] = min(best[k], time.perf_counter() - t0)
+            best[k] = min(best[k], clock() - t0)
     return best
 
 
@@ -94,7 +95,7 @@ def solve_ivp_loop(sc: flexarm.Scenario, *, method: str = "RK45", rtol: float = 
     """What a Python user would write: NumPy right-hand side, solve_ivp between samples.
 
     Same model, controller and effects (ripple inside the right-hand side; no chirp or tcp
-    force). Returns the wall time [s] and the tcp at every sample.
+    force). Returns the time [s] (the thread's CPU time, as the closed-loop section's) and the tcp at every sample.
     """
     prep = simulation.prepare(sc)
     robot, ts = prep.robot, sc.ts
@@ -106,7 +107,7 @@ def solve_ivp_loop(sc: flexarm.Scenario, *, method: str = "RK45", rtol: float = 
         u = tau + sc.torque_ripple.torque(eta * x[2:4], tau) if sc.torque_ripple is not None else tau
         return np.concatenate((x[4:], dynamics.forward_dynamics(x[:4], x[4:], u, robot)))
 
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     x = prep.x0.copy()
     P = np.empty((n, 2))
     for k in range(n):
@@ -118,7 +119,7 @@ def solve_ivp_loop(sc: flexarm.Scenario, *, method: str = "RK45", rtol: float = 
         P[k] = kinematics.forward(x[:2], robot)
         if k + 1 < n:
             x = solve_ivp(f, (k * ts, (k + 1) * ts), x, method=method, rtol=rtol, atol=atol, args=(tau,)).y[:, -1]
-    return time.perf_counter() - t0, P
+    return time.thread_time() - t0, P
 
 
 # -- accuracy --------------------------------------------------------------------------------------------
@@ -163,24 +164,64 @@ def accuracy_cases(quick: bool, csv: Path) -> dict[str, flexarm.Scenario]:
     return cases
 
 
+def converged_tcp(prep: simulation.Prepared) -> np.ndarray:
+    """The tcp [m] of the kernel's run at CONVERGED sub-steps per 1 ms (scaled with Ts), shape (n, 2)."""
+    return tcp(prep, kernel_run(prep, round(CONVERGED * prep.scenario.ts / 1e-3))()[0])
+
+
+def tcp_error(P: np.ndarray, ref: np.ndarray) -> float:
+    """The worst distance [m] between two tcp records (inf where one is not finite: a diverged run)."""
+    err = float(np.hypot(*(P - ref).T).max())
+    return err if math.isfinite(err) else math.inf
+
+
+#: A converged run of the yardstick's model: (case, its preparation, its converged tcp).
+Converged = tuple[str, simulation.Prepared, np.ndarray]
+
+
+def ideal_runs() -> list[Converged]:
+    """ideal x A-D, the cases where the minimal loop is the simulated model exactly, with their converged tcp."""
+    runs = []
+    for p in "ABCD":
+        prep = simulation.prepare(flexarm.scenario("ideal", p))
+        runs.append((f"ideal/{p}", prep, converged_tcp(prep)))
+    return runs
+
+
+def plain_error(runs: list[Converged], n: int) -> tuple[float, str]:
+    """The minimal loop's worst tcp error [m] over the runs at n uniform sub-steps per sample, and its case."""
+    errors = [(tcp_error(kinematics.forward(minimal_loop.run(prep.scenario, n, prep)(), prep.robot), ref), name)
+              for name, prep, ref in runs]
+    return max(errors)
+
+
+def fewest_plain_substeps(runs: list[Converged], budget: float) -> tuple[int, float]:
+    """The fewest uniform sub-steps per sample at which the minimal loop's worst tcp error over the runs is
+    at most ``budget`` [m] (up to CONVERGED), and that error."""
+    for n in range(1, CONVERGED + 1):
+        err, _ = plain_error(runs, n)
+        if err <= budget:
+            return n, err
+    raise RuntimeError(f"the minimal loop does not reach {budget * 1e6:.3f} um within {CONVERGED} sub-steps")
+
+
 def section_accuracy(quick: bool) -> list[str]:
     """Worst tcp error against converged runs: the default rule and fixed sub-step counts."""
     counts = (2, 3, 4, 6, 8)
     with tempfile.TemporaryDirectory() as tmp:
         cases = accuracy_cases(quick, wave_csv(Path(tmp)))
         worst = {key: (0.0, "") for key in ("default", *counts)}
-        plain = {n: (0.0, "") for n in (3, 4, 8, 16)}
+        ideal: list[Converged] = []
         refined_share = []
         for name, sc in cases.items():
             prep = simulation.prepare(sc)
             per_ms = sc.ts / 1e-3
-            ref_out, _ = kernel_run(prep, round(CONVERGED * per_ms))()
-            ref = tcp(prep, ref_out)
+            ref = converged_tcp(prep)
             for key in ("default", *counts):
                 n = prep.n_sub if key == "default" else max(1, round(key * per_ms))
                 try:
                     out, refined = kernel_run(prep, n)()
-                    err = float(np.hypot(*(tcp(prep, out) - ref).T).max())
+                    err = tcp_error(tcp(prep, out), ref)
                 except RuntimeError:
                     err = math.inf
                 if key == "default":
@@ -188,11 +229,9 @@ def section_accuracy(quick: bool) -> list[str]:
                 if err > worst[key][0]:
                     worst[key] = (err, name)
             if sc.name == "ideal":  # the minimal loop is this model exactly: the error without refinement
-                for n in plain:
-                    P = kinematics.forward(minimal_loop.run(sc, n, prep)(), prep.robot)
-                    err = float(np.hypot(*(P - ref).T).max())
-                    if err > plain[n][0]:
-                        plain[n] = (err, name)
+                ideal.append((name, prep, ref))
+    fewest, _ = fewest_plain_substeps(ideal, TCP_ACCURACY)
+    plain = {n: plain_error(ideal, n) for n in sorted({2, 3, 4, 8, 16, fewest})}
     lines = [
         "## Accuracy of the integration: sub-steps against the worst tcp error",
         "",
@@ -220,6 +259,8 @@ def section_accuracy(quick: bool) -> list[str]:
         "|---|---|---|",
     ]
     lines += [f"| {n} | {err * 1e6:.3f} um | {name} |" for n, (err, name) in plain.items()]
+    lines += ["", f"The fewest uniform sub-steps at which the minimal loop meets {TCP_ACCURACY * 1e6:g} um on ideal x "
+              f"A-D: **{fewest}** (the yardstick of the closed-loop section)."]
     lines += [
         "",
         "What sets the error: the motors' fastest time constant, ``jm / (f_c alpha)`` ~ 0.13 ms where the "
@@ -254,7 +295,18 @@ def section_accuracy_dop853() -> list[str]:
 
 
 def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
-    """The kernel against the minimal loop (per sub-step and end to end) and against solve_ivp."""
+    """The kernel against the minimal loop (per sub-step, and end to end at the same accuracy) and against solve_ivp.
+
+    The minimal loop's sub-steps are measured, not assumed: the fewest uniform sub-steps at which it
+    meets the 1 um budget on ideal x A-D against converged runs (the target's yardstick), and the fewest
+    at which it matches the default's own worst error there (what the kernel's refinement buys).
+    """
+    ideal = ideal_runs()
+    default_error = max(tcp_error(tcp(prep, kernel_run(prep, prep.n_sub)()[0]), ref) for _, prep, ref in ideal)
+    n_budget, err_budget = fewest_plain_substeps(ideal, TCP_ACCURACY)
+    n_match, err_match = fewest_plain_substeps(ideal, default_error)
+    # the plain loop's error is not monotone in the count (the speed reversals fall differently in its steps)
+    exceed = [m for m in range(n_match + 1, 2 * n_match + 1) if plain_error(ideal, m)[0] > default_error]
     sc = flexarm.scenario("sim1", "A")
     prep = simulation.prepare(sc)
     n, samples = prep.n_sub, prep.sample.t.size
@@ -268,10 +320,11 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         "kernel, no effects": kernel_run(no_effects, n),
         "kernel, ripple only": kernel_run(ripple_only, n),
         "kernel, resolver only": kernel_run(resolver_only, n),
-        f"minimal {n}": minimal_loop.run(sc, n, prep),
-        "minimal 4": minimal_loop.run(sc, 4, prep),
+        **{f"minimal {m}": minimal_loop.run(sc, m, prep) for m in sorted({n, n_budget, n_match})},
     }
-    t = best_of(fns, rep)
+    # the calling thread's CPU time: every callable runs in this one thread, and on a shared machine
+    # its time waiting for a core would otherwise count (equal to wall time on an idle machine)
+    t = best_of(fns, rep, clock=time.thread_time)
     steps = {name: samples * n + kernel_run(run_prep, n)()[1] * n * _kernel.REFINE
              for name, run_prep in (("kernel", prep), ("kernel, no effects", no_effects),
                                     ("kernel, ripple only", ripple_only), ("kernel, resolver only", resolver_only))}
@@ -281,15 +334,25 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     ivp_full = ivp_t * sc.path.duration / 0.5 if quick else ivp_t
     motion = sc.path.duration
     ms = {k: v * 1e3 for k, v in t.items()}
-    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {ms['simulate']:.1f} ms (minimum of "
-                  f"{rep}), {t['simulate'] / t['minimal 4']:.2f} times a minimal compiled RK4 loop of the same robot "
-                  f"and PID (no effects) at its 1 um sub-steps, {ivp_full / t['simulate']:.0f}x less than a NumPy "
-                  "right-hand side integrated by `solve_ivp` between samples")
+    budget = f"{TCP_ACCURACY * 1e6:g} um"
+    to_budget, to_match = t["simulate"] / t[f"minimal {n_budget}"], t["simulate"] / t[f"minimal {n_match}"]
+    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {ms['simulate']:.1f} ms of CPU time "
+                  f"(minimum of {rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
+                  f"at the {n_budget} sub-steps at which it meets {budget}, {ivp_full / t['simulate']:.0f}x less than "
+                  "a NumPy right-hand side integrated by `solve_ivp` between samples")
     return [
         f"## Closed loop, sim1 on path A ({motion:g} s of motion, {samples} samples, {n} RK4 sub-steps per "
         f"sample, {refined} samples refined {_kernel.REFINE}x)",
         "",
-        f"| what | time (min of {rep}) | per RK4 sub-step |",
+        f"The minimal loop's sub-steps are measured on ideal x A-D (the model it integrates exactly) against runs "
+        f"with {CONVERGED} sub-steps: it first meets {budget} at **{n_budget}** uniform sub-steps per sample "
+        f"(worst {err_budget * 1e6:.3f} um); the default (the rule's {n} sub-steps with the refinement) leaves "
+        f"{default_error * 1e6:.3f} um there, which the minimal loop first matches at {n_match} sub-steps (worst "
+        f"{err_match * 1e6:.3f} um)"
+        + (f"; its error is not monotone in the count: {', '.join(map(str, exceed))} sub-steps exceed it again."
+           if exceed else "."),
+        "",
+        f"| what | thread CPU time (min of {rep}, interleaved) | per RK4 sub-step |",
         "|---|---|---|",
         f"| `simulate(sim1, A)` warm, end to end | {ms['simulate']:.1f} ms | |",
         f"| compiled closed-loop kernel, all sim1 effects | {ms['kernel']:.1f} ms | {per_step['kernel'] * 1e9:.0f} ns |",
@@ -299,9 +362,12 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         f"{per_step['kernel, ripple only'] * 1e9:.0f} ns |",
         f"| compiled kernel, resolver ripple only | {ms['kernel, resolver only']:.1f} ms | "
         f"{per_step['kernel, resolver only'] * 1e9:.0f} ns |",
-        f"| minimal RK4 loop (benchmarks/minimal_loop.py, no effects), {n} sub-steps | {ms[f'minimal {n}']:.1f} ms | "
-        f"{per_step['minimal'] * 1e9:.0f} ns |",
-        f"| minimal RK4 loop, 4 sub-steps (its 1 um count on A-D) | {ms['minimal 4']:.1f} ms | |",
+        f"| minimal RK4 loop (benchmarks/minimal_loop.py, no effects), {n} sub-steps (the kernel's) | "
+        f"{ms[f'minimal {n}']:.1f} ms | {per_step['minimal'] * 1e9:.0f} ns |",
+        f"| minimal RK4 loop, {n_budget} sub-steps (the fewest meeting {budget} on ideal x A-D) | "
+        f"{ms[f'minimal {n_budget}']:.1f} ms | |",
+        f"| minimal RK4 loop, {n_match} sub-steps (the fewest matching the default's {default_error * 1e6:.3f} um "
+        f"on ideal x A-D) | {ms[f'minimal {n_match}']:.1f} ms | |",
         f"| NumPy RHS + `solve_ivp` (RK45, rtol 1e-8){' (0.5 s, scaled)' if quick else ''} | {ivp_full:.2f} s | |",
         "",
         f"- kernel per sub-step, all sim1 effects / minimal loop: **{per_step['kernel'] / per_step['minimal']:.2f}x** "
@@ -309,9 +375,11 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         f"{per_step['kernel, no effects'] / per_step['minimal']:.2f}x; the torque ripple alone "
         f"{per_step['kernel, ripple only'] / per_step['minimal']:.2f}x (its four harmonics of the motor angle at "
         f"every RK4 stage), the resolver ripple alone {per_step['kernel, resolver only'] / per_step['minimal']:.2f}x",
-        f"- warm simulate / minimal loop at 4 sub-steps (the count at which the plain loop meets 1 um on A-D): "
-        f"**{t['simulate'] / t['minimal 4']:.2f}x** (target <= 2x); at the same {n} sub-steps: "
-        f"{t['simulate'] / t[f'minimal {n}']:.2f}x",
+        f"- warm simulate / minimal loop at the same accuracy, {n_budget} sub-steps (the fewest at which it meets "
+        f"{budget}): **{to_budget:.2f}x** (target <= 2x); the whole of simulate (preparation, closed loop with the "
+        "effects, dataset) against the bare loop",
+        f"- warm simulate / minimal loop at the default's accuracy, {n_match} sub-steps: {to_match:.2f}x (the "
+        "refinement where a friction switches buys accuracy the plain loop needs more sub-steps for)",
         f"- solve_ivp / simulate: {ivp_full / t['simulate']:.0f}x",
         "",
     ]
@@ -329,29 +397,47 @@ def section_preparation(rep: int) -> list[str]:
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
     dq0 = dynamics.tau_s_inverse(-tau[0][0], robot)
     ff = feedforward(sample, robot, ts)
+
+    def streams_and_state():  # noqa: ANN202  (as prepare does them)
+        qm_seed, acc_seed, _ = np.random.SeedSequence(sc.seed).spawn(len(simulation.STREAMS))
+        return (np.random.default_rng(qm_seed).standard_normal((t.size, 2)) * sc.noise.sigma_qm,
+                np.random.default_rng(acc_seed).standard_normal((t.size, 2)) * sc.noise.sigma_acc,
+                dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot))
+
     parts = {
         "simulate": lambda: flexarm.simulate(sc),
         "prepare": lambda: simulation.prepare(sc),
         "path sampling": lambda: path.sample(robot, ts, limits=sc.limits),
-        "  segments and time laws (Taylor jets of the tcp path)": lambda: path._jet(t),
+        "  segments and time laws (Taylor coefficients of the tcp path; lines compiled)": lambda: path._jet(t),
         "  closed-form inverse kinematics + unwrap": lambda: np.unwrap(kinematics.inverse(P.value, robot), axis=0),
         "  derivatives of the inverse kinematics (compiled)":
             lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l),
         "feed-forward": lambda: feedforward(sample, robot, ts),
         "  arm torque and its derivatives (compiled)": lambda: _kernel.arm_torque_derivatives(sample.qa, p),
-        "  deflection ODE (compiled)": lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
+        "  deflection ODE, with dq' and dq'' at the samples (compiled)":
+            lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
         "  motor friction (compiled)": lambda: _kernel.motor_friction(ff.qm_ref_dot, p),
-        "noise streams, initial state, sub-step rule": lambda: (
-            np.random.default_rng(1).standard_normal((t.size, 2)), np.random.default_rng(2).standard_normal((t.size, 2)),
-            dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot)),
+        "noise streams, initial state, sub-step rule": streams_and_state,
         "reference preparation (Taylor jets throughout)": lambda: simulation.prepare(sc, engine="reference"),
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
     share = (best["path sampling"] + best["feed-forward"]) / sim
+    rest = {  # the parts not timed alone, by difference
+        "path sampling": "  the rest, by difference: reachability, singularity and limit checks, derivative arrays",
+        "feed-forward": "  the rest, by difference: static deflection, motor reference and torque (NumPy)",
+    }
     lines = ["## Preparation: path sampling and feed-forward of sim1 on path A", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]
-    lines += [f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |" for k, v in best.items()]
+    stage = None
+    for k, v in best.items():
+        if not k.startswith("  ") and stage in rest:
+            inner = sum(best[j] for j in list(best)[list(best).index(stage) + 1:list(best).index(k)])
+            lines.append(f"| {rest[stage]} | {(best[stage] - inner) * 1e3:.2f} ms | "
+                         f"{100 * (best[stage] - inner) / sim:.1f} % |")
+        if not k.startswith("  "):
+            stage = k
+        lines.append(f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |")
     lines += ["", f"- path sampling + feed-forward: **{100 * share:.1f} %** of a warm simulate (target <= 25 %); "
               f"the whole preparation {100 * best['prepare'] / sim:.1f} %", ""]
     return lines
@@ -369,23 +455,32 @@ def section_simulate(rep: int) -> list[str]:
         "preparation (`prepare`: path, feed-forward, noise, initial state)": lambda: simulation.prepare(sc),
         "closed loop (parameters packed, compiled kernel)": lambda: simulation._closed_loop_compiled(prep),
         "dataset (`_dataset`)": lambda: simulation._dataset(prep, *out),
-        "  accelerometer: specific force (NumPy)": lambda: accelerometer.specific_force(qa, qa_dot, qa_ddot, robot),
-        "  tcp position: forward kinematics (NumPy)": lambda: kinematics.forward(qa, robot),
-        "  ground truth of the tcp force (off: zeros) and the offset": lambda: (np.zeros((t.size, 2)),
-                                                                             np.full((t.size, 2), sc.drift)),
-        "  settings as JSON (attribute)": lambda: json.dumps(sc.summary(), sort_keys=True),
+        "  tcp position and accelerometer, nominal and true mounting (compiled, one pass)":
+            lambda: _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
+                                          _kernel.pack_sensor(sc.mounting, robot.g)),
+        "  offset and measurement of the accelerometer, ground truth of the tcp force (off: zeros)":
+            lambda: (np.zeros((t.size, 2)), np.full((t.size, 2), sc.drift) + prep.acc_drift + prep.acc_noise),
+        "  dimension coordinates (time index, labels)": lambda: simulation._coordinates(t),
+        "  settings as JSON (computed once per scenario: the attribute)": lambda: sc.settings_json,
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
     dataset = best["dataset (`_dataset`)"]
-    best["  xarray Dataset and the rest (by difference)"] = dataset - sum(v for k, v in best.items() if k.startswith("  "))
+    best["  variables, attributes and the Dataset (by difference)"] = dataset - sum(
+        v for k, v in best.items() if k.startswith("  "))
     main_parts = sum(v for k, v in best.items() if not k.startswith("  "))
+    numpy_sensors = best_of({"numpy": lambda: (kinematics.forward(qa, robot),
+                                               accelerometer.specific_force(qa, qa_dot, qa_ddot, robot))}, rep)["numpy"]
     lines = ["## Where a warm `simulate(sim1, A)` spends its time", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]
     lines += [f"| {k} | {v * 1e3:.2f} ms | {100 * v / sim:.1f} % |" for k, v in best.items()]
-    lines += ["", f"- the three stages add up to {main_parts * 1e3:.1f} ms of the {sim * 1e3:.1f} ms; the preparation's "
-              "parts are in the next section; the ripples' and the chirp's ground truth come from the kernel, which "
-              "records what it adds into qm_meas and u_m", ""]
+    outside = sim - best["closed loop (parameters packed, compiled kernel)"]
+    lines += ["", f"- the three stages add up to {main_parts * 1e3:.1f} ms of the {sim * 1e3:.1f} ms; everything "
+              f"outside the compiled closed loop: **{outside * 1e3:.2f} ms**; the preparation's parts are in the next "
+              "section; the ripples' and the chirp's ground truth come from the kernel, which records what it adds "
+              "into qm_meas and u_m",
+              f"- the same tcp position and accelerometer by the readable NumPy functions (kinematics.forward, "
+              f"accelerometer.specific_force; equal to the bit): {numpy_sensors * 1e3:.2f} ms", ""]
     return lines
 
 
@@ -467,6 +562,13 @@ print(",".join(heavy))
 """
 
 
+def first_run_env() -> dict[str, str]:
+    """The environment of a command's first run, which fills the caches a second run finds:
+    numba's, and Python's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as a
+    user's first run would)."""
+    return {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def run_steps(out: str, repeat: int) -> tuple[dict[str, float], str]:
     """Median wall time [s] of each step of :data:`_RUN_STEPS` over ``repeat`` fresh processes; the heavy packages."""
     steps: dict[str, list[float]] = {}
@@ -487,10 +589,8 @@ def section_command_line(repeat: int, readme: list[str]) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "r.nc")
         args = ["run", "--scenario", "sim1", "--path", "A", "--out", out]
-        # the first run fills the caches a second run finds: numba's, and Python's bytecode
-        # (written even where PYTHONDONTWRITEBYTECODE is set, as a user's first run would)
-        first_run_env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-        subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env)
+        # the first run fills the caches a second run finds
+        subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env())
         times, start = [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
@@ -517,7 +617,8 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     """`flexarm batch` of `runs` runs of sim2 on A, serial against local, as a user runs it.
 
     Wall times of the command (interpreter start and, for local, the worker pool included),
-    serial and local interleaved `repeat` times, each into a new directory; the load average
+    serial and local interleaved `repeat` times, each into a new directory, after a first small
+    batch (the caches a user's second batch finds); the load average
     before and after, the machine being shared; and, separately, the local pool's start-up:
     `map_runs` of two trivial items with two processes (the pool forked, one item sent to the
     worker and back, the pool shut down).
@@ -528,6 +629,11 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     times: dict[str, list[float]] = {"serial": [], "local": []}
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
+        # a first, small batch fills the caches a second finds (numba's, and Python's bytecode of
+        # the modules only a batch imports), as in section_command_line
+        subprocess.run([exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", "2", "--out",
+                        os.path.join(tmp, "first"), "--scheduler", "serial"], check=True, capture_output=True,
+                       env=first_run_env())
         for i in range(repeat):
             for sched in times:
                 cmd = [exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", str(runs), "--seed", "1",
