@@ -88,12 +88,12 @@ N_ROBOT += 1
     CHIRP_ON, A_MD1, A_MD2, F0, F1, T_END,
     FORCE_ON, FX, FZ, T_ON, T_OFF,
     # the ripple as harmonics of one base angle: sin(n b qm + phi) from sin/cos(b qm)
-    RIPPLE_HARMONIC, RIPPLE_BASE, N_MAX, N_C, N_T1, N_T2, N_T3,
+    RIPPLE_HARMONIC, RIPPLE_BASE, N_C, N_T1, N_T2, N_T3,
     # A sin(n th + phi) = (A cos phi) sin(n th) + (A sin phi) cos(n th): the weights per term
     W_SIN_C, W_SIN_T1, W_SIN_T2, W_SIN_T3, W_COS_C, W_COS_T1, W_COS_T2, W_COS_T3,
     COS_PHI_R2, SIN_PHI_R2,
-) = range(45)
-N_EFFECTS = 45
+) = range(44)
+N_EFFECTS = 44
 
 # -- the recorded signals: rows of closed_loop's output, shape (N_OUT, n, 2) ------------------
 # (the last three: the ground truth of the effects, as added into qm_meas and u_m)
@@ -187,7 +187,6 @@ def pack_effects(ripple, resolver, chirp, force, t_end: float) -> np.ndarray:  #
             base, n = harmonics
             e[RIPPLE_HARMONIC], e[RIPPLE_BASE] = 1.0, base
             e[N_C : N_T3 + 1] = n
-            e[N_MAX] = max(abs(v) for v in n)
             e[W_SIN_C : W_SIN_T3 + 1] = np.multiply(amplitudes, np.cos(phases))
             e[W_COS_C : W_COS_T3 + 1] = np.multiply(amplitudes, np.sin(phases))
     if resolver is not None:
