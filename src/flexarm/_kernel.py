@@ -244,6 +244,14 @@ def _spring(dq: float, k_low: float, k3: float, psi: float, m0: float, k_high: f
 
 
 @njit(cache=True, inline="always")
+def _spring_slope(dq: float, k_low: float, k3: float, psi: float, k_high: float) -> float:
+    """d tau_s / d dq (dynamics.spring_stiffness, its operations in its order)."""
+    if abs(dq) <= psi:
+        return k_low + 3.0 * k3 * (dq * dq)
+    return k_high + 0.0 * dq
+
+
+@njit(cache=True, inline="always")
 def spring(dq: float, p, i: int) -> float:  # noqa: ANN001
     """tau_s of joint i (dynamics.tau_s)."""
     return _spring(dq, _at(p, K_LOW, i), _at(p, K3, i), _at(p, PSI, i), _at(p, M0, i), _at(p, K_HIGH, i))
@@ -969,10 +977,9 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
                 dq_dot[k + 1, i] = (-tau[k + 1, i] - spring(y[i], pt, i)) * inv_d[i]
     for i in range(2):
         if inv_d[i] != 0.0:
-            kl, k3, psi, kh, d = sp[0, i], sp[1, i], sp[2, i], sp[4, i], _at(pt, D, i)
+            d = _at(pt, D, i)
             for k in range(n):
-                yk = dq[k, i]
-                slope = kl + 3.0 * k3 * (yk * yk) if abs(yk) <= psi else kh + 0.0 * yk
+                slope = _spring_slope(dq[k, i], sp[0, i], sp[1, i], sp[2, i], sp[4, i])
                 dq_ddot[k, i] = (-tau_dot[k, i] - slope * dq_dot[k, i]) / d
     return out
 
