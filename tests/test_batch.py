@@ -421,9 +421,12 @@ def test_worker_killed_study_completes(tmp_path):
     reference = serial(study, tmp_path / "ref")
     out = tmp_path / "s"
     with _forked_workers(), LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                         dashboard_address=None, host="127.0.0.1") as cluster, \
-            Client(cluster) as client:
-        pids = list(client.run(os.getpid).values())
+                                         dashboard_address=None, host="127.0.0.1") as cluster:
+        # the workers' pids from a client closed before the batch opens its own: two live
+        # clients in one process are a known source of cross-loop errors in distributed
+        # (dask/distributed#4357); this test failed once in CI with "bound to a different event loop"
+        with Client(cluster) as client:
+            pids = list(client.run(os.getpid).values())
 
         def kill_one():
             _wait_for_records(out, 5)
