@@ -39,7 +39,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import flexarm
-from flexarm import _kernel, accelerometer, dynamics, effects, kinematics, paths, simulation
+from flexarm import _kernel, accelerometer, dataset, dynamics, effects, kinematics, paths, simulation
+from flexarm.dataset import to_dataset
 from flexarm.controllers import Pid
 from flexarm.feedforward import feedforward
 from flexarm.scenarios import TCP_ACCURACY
@@ -454,19 +455,19 @@ def section_simulate(rep: int) -> list[str]:
         "simulate": lambda: flexarm.simulate(sc),
         "preparation (`prepare`: path, feed-forward, noise, initial state)": lambda: simulation.prepare(sc),
         "closed loop (parameters packed, compiled kernel)": lambda: simulation._closed_loop_compiled(prep),
-        "dataset (`_dataset`)": lambda: simulation._dataset(prep, *out),
+        "signals and dataset (`_signals`, `to_dataset`)": lambda: to_dataset(simulation._signals(prep, *out)),
         "  tcp position and accelerometer, nominal and true mounting (compiled, one pass)":
             lambda: _kernel.sensor_record(qa, qa_dot, qa_ddot, _kernel.pack_robot(robot),
                                           _kernel.pack_sensor(sc.mounting, robot.g)),
         "  offset and measurement of the accelerometer, ground truth of the tcp force (off: zeros)":
             lambda: (np.zeros((t.size, 2)), np.full((t.size, 2), sc.drift) + prep.acc_drift + prep.acc_noise),
-        "  dimension coordinates (time index, labels)": lambda: simulation._coordinates(t),
+        "  dimension coordinates (time index, labels)": lambda: dataset._coordinates(t),
         "  settings as JSON (computed once per scenario: the attribute)": lambda: sc.settings_json,
     }
     best = best_of(parts, rep)
     sim = best.pop("simulate")
-    dataset = best["dataset (`_dataset`)"]
-    best["  variables, attributes and the Dataset (by difference)"] = dataset - sum(
+    total = best["signals and dataset (`_signals`, `to_dataset`)"]
+    best["  variables, attributes and the Dataset (by difference)"] = total - sum(
         v for k, v in best.items() if k.startswith("  "))
     main_parts = sum(v for k, v in best.items() if not k.startswith("  "))
     numpy_sensors = best_of({"numpy": lambda: (kinematics.forward(qa, robot),

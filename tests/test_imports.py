@@ -80,6 +80,46 @@ print(json.dumps({"names": names, "same": same, "dir": sorted(set(flexarm.__all_
     assert all(got["same"]) and got["dir"] == [] and got["star"] == [] and got["help"] == []
 
 
+#: The output stack, which only a dataset needs (half a second to import).
+DATASET_STACK = ("xarray", "pandas")
+
+
+def test_import_flexarm_and_a_simulation_record_load_no_xarray():
+    """``import flexarm``, a run up to its record (numba loaded, the kernels run) and a batch's
+    summary row need neither xarray nor pandas; the dataset is what imports them."""
+    code = f"""
+import json, sys
+import flexarm
+from flexarm.batch import Study, run_one
+from flexarm.simulation import record
+rec = record(flexarm.scenario("sim1", "A"))
+row, _ = run_one(Study("sim2", ("A",), 2, seed=1), (0, 1))
+before = [m for m in {DATASET_STACK!r} if m in sys.modules]
+ds = flexarm.simulate(flexarm.scenario("sim1", "A"))
+print(json.dumps({{"before": before, "status": row["status"], "after": [m for m in {DATASET_STACK!r} if m in sys.modules],
+                  "accessor": ds.flexarm.summary() == flexarm.metrics.summary(rec)}}))
+"""
+    got = fresh(code)
+    assert got == {"before": [], "status": "ok", "after": list(DATASET_STACK), "accessor": True}
+
+
+@pytest.mark.parametrize("first", ["flexarm", "xarray"])
+def test_accessor_registered_whenever_xarray_is_imported(first):
+    """``ds.flexarm`` on a dataset xarray itself made, whichever of flexarm and xarray came
+    first, also after a probe of xarray's spec that imports nothing; xarray keeps its own loader."""
+    code = f"""
+import importlib.util, json
+if {first!r} == "flexarm":
+    import flexarm
+    probe = importlib.util.find_spec("xarray") is not None
+import xarray as xr
+import flexarm
+ds = xr.Dataset({{"P": (("t", "axis"), [[0.0, 0.0]]), "P_ref": (("t", "axis"), [[3e-3, 4e-3]])}}, coords={{"t": [0.0]}})
+print(json.dumps([float(ds.flexarm.tcp_error()[0]), type(xr.__spec__.loader).__name__]))
+"""
+    assert fresh(code) == [pytest.approx(5e-3), "SourceFileLoader"]
+
+
 def test_unknown_attribute_is_an_attribute_error():
     with pytest.raises(AttributeError, match="flexarm.*no attribute 'simulate_fast'"):
         flexarm.simulate_fast  # noqa: B018
@@ -88,7 +128,7 @@ def test_unknown_attribute_is_an_attribute_error():
 
 def test_local_workers_import_nothing_the_client_did_not():
     """The local pool's workers are forked from the client after its first run: they find
-    flexarm, numba, xarray and the compiled kernels in memory (loaded before their first run)
+    flexarm, numba and the compiled kernels in memory (loaded before their first run)
     and import nothing of their own."""
     code = """
 import json, os, sys

@@ -324,33 +324,35 @@ def _tuples(table: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_one(study: Study, key: tuple[int, int]) -> tuple[dict[str, Any], bytes | None]:
-    """Simulate run ``key = (k, r)`` (path index, run index); return its summary record (and
-    NetCDF bytes if kept).
+    """Simulate run ``key = (k, r)`` (path index, run index); return its summary row (and
+    NetCDF bytes if kept; xarray is imported only then).
 
     A run that fails with a :class:`~flexarm.errors.FlexarmError` (e.g. a parameter draw that
-    makes the loop diverge) returns a record with ``status = "failed"``, the error, and the
+    makes the loop diverge) returns a row with ``status = "failed"``, the error, and the
     seed and model errors drawn.
     """
     from .metrics import summary
-    from .simulation import simulate
+    from .simulation import record
 
     k, r = key
     sc, drawn = study.scenario_for(r, k)
-    record: dict[str, Any] = {"path_index": k, "run": r, "scenario": study.scenario, "path": study.paths[k],
-                              "seed": sc.seed}
+    row: dict[str, Any] = {"path_index": k, "run": r, "scenario": study.scenario, "path": study.paths[k],
+                           "seed": sc.seed}
     for n in MODEL_ERROR_FIELDS:
-        record[f"err_{n}"] = _plain(getattr(drawn, n)) if drawn is not None else 0.0
+        row[f"err_{n}"] = _plain(getattr(drawn, n)) if drawn is not None else 0.0
     try:
-        ds = simulate(sc)
+        signals = record(sc)
     except FlexarmError as exc:
-        record.update(status="failed", error=f"{type(exc).__name__}: {exc}")
-        return record, None
-    record.update(summary(ds), status="ok", error="")
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+        return row, None
+    row.update(summary(signals), status="ok", error="")  # from the arrays: no xarray
     if not study.keep_signals:
-        return record, None
-    data = _netcdf_bytes(ds)
-    record["signals_bytes"] = len(data)
-    return record, data
+        return row, None
+    from .dataset import to_dataset
+
+    data = _netcdf_bytes(to_dataset(signals))
+    row["signals_bytes"] = len(data)
+    return row, data
 
 
 def _plain(v: Any) -> Any:

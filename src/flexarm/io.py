@@ -17,12 +17,14 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import xarray as xr
 
 from .errors import FlexarmError, InputFileError
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 __all__ = [
     "FORMATS", "write_dataset", "read_dataset", "sidecar", "atomic_path", "check_destination", "check_directory",
@@ -248,6 +250,8 @@ def _from_layout(layout: dict, data: dict[str, np.ndarray]) -> xr.Dataset:
     coords["t"] = ("t", np.asarray(data["t"], dtype=float).reshape(n), t["attrs"])
     data_vars = {name: (tuple(v["dims"]), np.asarray(data[name], dtype=float).reshape(n, -1), v["attrs"])
                  for name, v in variables.items() if name != "t"}
+    import xarray as xr
+
     return xr.Dataset(data_vars, coords=coords, attrs=layout["attrs"])
 
 
@@ -329,6 +333,8 @@ def read_dataset(path: str | os.PathLike, fmt: str | None = None) -> xr.Dataset:
 
 
 def _read_nc(path: Path) -> xr.Dataset:
+    import xarray as xr
+
     with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
     for name, c in ds.coords.items():  # labels come back as object arrays of str

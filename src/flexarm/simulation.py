@@ -8,14 +8,11 @@ loop of this module) -> sensors and signals as an ``xarray.Dataset`` (docs/model
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
-import pandas as pd
-import xarray as xr
 
 from . import __version__, _kernel, dynamics
 from .controllers import Pid
@@ -26,9 +23,12 @@ from .parameters import RobotParameters
 from .paths import PathSample
 from .scenarios import TCP_ACCURACY, Scenario
 
+if TYPE_CHECKING:
+    import xarray as xr
+
 __all__ = [
     "simulate", "SIGNALS", "STREAMS", "FRICTION_STEP", "SPRING_STEP", "ACCURACY_ORDER",
-    "substeps", "friction_rate", "spring_frequency", "prepare", "Prepared",
+    "substeps", "friction_rate", "spring_frequency", "prepare", "Prepared", "record", "Record", "COORDS",
 ]
 
 #: The RK4 step at the default accuracy budget, in units of the motors' fastest time constant
@@ -84,7 +84,22 @@ SIGNALS: dict[str, tuple[str, str, str]] = {
     "acc_noise": ("sensor_axis", "m/s^2",
                   "accelerometer noise in acc_meas (acc_meas = acc_mount + acc_offset + acc_noise)"),
 }
+#: The labels of the second dimensions of :data:`SIGNALS`.
 COORDS = {"axis": ["x", "z"], "joint": ["1", "2"], "sensor_axis": ["xs", "zs"]}
+
+
+class Record(NamedTuple):
+    """A run's signals as NumPy arrays: what :func:`simulate` returns as a dataset (:func:`record`)."""
+
+    #: Sample times, shape (n,) [s].
+    t: np.ndarray
+    #: Each signal of ``meta``, shape (n, 2), in its unit.
+    values: dict[str, np.ndarray]
+    #: Signal name -> (second dimension, unit, description): :data:`SIGNALS`, and the
+    #: corrections' signals (:data:`flexarm.corrections.CORRECTION_SIGNALS`) of a corrected run.
+    meta: dict[str, tuple[str, str, str]]
+    #: The dataset's attributes: scenario, path, seed, ts, controller, version, settings as JSON.
+    attrs: dict[str, object]
 #: The ``controller`` attribute of a run of the built-in PID (either engine).
 BUILT_IN = "pid (built-in)"
 
@@ -247,6 +262,23 @@ def simulate(
     ParameterError
         Bad ``engine`` or ``corrections`` (wrong type or length).
     """
+    from .dataset import to_dataset
+
+    return to_dataset(record(sc, engine=engine, controller=controller, corrections=corrections))
+
+
+def record(
+    sc: Scenario,
+    *,
+    engine: Literal["compiled", "reference"] = "compiled",
+    controller: object = None,
+    corrections: Corrections | None = None,
+) -> Record:
+    """:func:`simulate` up to its :class:`Record`: the signals as NumPy arrays, no xarray.
+
+    What a batch's summary rows and ``flexarm run``'s simulation process need (a dataset is
+    made from it by :func:`flexarm.dataset.to_dataset`); arguments and errors as :func:`simulate`'s.
+    """
     if not isinstance(sc, Scenario):
         raise ScenarioError(f"simulate({sc!r}): needs a Scenario, e.g. flexarm.scenario('sim1', 'A')")
     loops = {"compiled": _closed_loop_compiled, "reference": _closed_loop_reference}
@@ -259,7 +291,7 @@ def simulate(
 
         return run_controller(sc, controller, corrections=corrections)
     prep = prepare(sc, corrections, engine=engine)
-    return _dataset(prep, *loops[engine](prep))
+    return _signals(prep, *loops[engine](prep))
 
 
 def _closed_loop_compiled(prep: Prepared) -> np.ndarray:
@@ -375,8 +407,8 @@ def _closed_loop_reference(prep: Prepared) -> np.ndarray:
     return out
 
 
-def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_resolver, tau_ripple,  # noqa: ANN001
-             tau_chirp, controller: str = BUILT_IN) -> xr.Dataset:
+def _signals(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_resolver, tau_ripple,  # noqa: ANN001
+             tau_chirp, controller: str = BUILT_IN) -> Record:
     """The run's signals from the closed loop's record: its rows QA ... TAU_CHIRP (flexarm._kernel), in order."""
     sc, robot = prep.scenario, prep.robot
     # kinematics.forward and accelerometer.specific_force, compiled (equal to the bit)
@@ -410,17 +442,11 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "acc_offset": acc_offset,
         "acc_noise": prep.acc_noise,
     }
-    # The signals are float64 NumPy arrays already: fastpath skips xarray's conversion, which
-    # probes every array for a dask array and so imports dask.array (half a second of a
-    # `flexarm run`) whenever dask is installed (xarray 2026.9, ``as_compatible_data``).
-    variables = {
-        name: xr.Variable(("t", dim), values[name], {"units": unit, "long_name": doc}, fastpath=True)
-        for name, (dim, unit, doc) in SIGNALS.items()
-    }
+    meta = SIGNALS
     if prep.corrections is not None:
-        for name, (signal, unit, doc) in CORRECTION_SIGNALS.items():
-            variables[name] = xr.Variable(("t", "joint"), np.asarray(getattr(prep.corrections, signal), dtype=float),
-                                          {"units": unit, "long_name": doc}, fastpath=True)
+        meta = {**SIGNALS, **{name: ("joint", unit, doc) for name, (_, unit, doc) in CORRECTION_SIGNALS.items()}}
+        for name, (signal, _, _) in CORRECTION_SIGNALS.items():
+            values[name] = np.asarray(getattr(prep.corrections, signal), dtype=float)
     attrs = {
         "title": f"flexarm simulation: scenario {sc.name}, path {sc.path.name}",
         "scenario": sc.name,
@@ -432,34 +458,4 @@ def _dataset(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "flexarm_version": __version__,
         "settings": sc.settings_json,
     }
-    coords, indexes = _coordinates(t)
-    variables.update(coords)
-    dims = {"t": t.size, **{dim: len(labels) for dim, labels in COORDS.items()}}
-    # xarray's constructor merges and aligns its arguments, copying every variable twice (1 ms
-    # of a 13 ms simulate). These variables are new and aligned by construction (one time
-    # axis, the labels' indexes), so the dataset is assembled from them directly, as xarray's
-    # own operations assemble their results (Dataset._construct_direct). tests/test_simulation.py
-    # holds it identical to the constructor's dataset and to xarray's internal invariants.
-    return xr.Dataset._construct_direct(variables, set(coords), dims, attrs, indexes)
-
-
-@functools.cache
-def _label_indexes() -> dict[str, xr.indexes.PandasIndex]:
-    """The indexes of the labels of :data:`COORDS` (immutable: every dataset shares them), NumPy string dtype kept."""
-    indexes = {}
-    for dim, labels in COORDS.items():
-        values = np.asarray(labels)
-        indexes[dim] = xr.indexes.PandasIndex(pd.Index(values), dim, coord_dtype=values.dtype)
-    return indexes
-
-
-def _coordinates(t: np.ndarray) -> tuple[dict[str, xr.Variable], dict[str, xr.indexes.PandasIndex]]:
-    """The dimension coordinates and their indexes: time ``t`` [s] and the labels of :data:`COORDS`.
-
-    New variables for every dataset (a user may change their attributes), from pandas indexes,
-    which xarray takes as they are (from arrays it would probe them for dask arrays, importing dask).
-    """
-    indexes = {"t": xr.indexes.PandasIndex(pd.Index(t), "t"), **_label_indexes()}
-    variables = {name: var for index in indexes.values() for name, var in index.create_variables().items()}
-    variables["t"].attrs = {"units": "s", "long_name": "time"}
-    return variables, indexes
+    return Record(t, values, meta, attrs)

@@ -17,16 +17,18 @@ your own, a reinforcement-learning agent) drives it::
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import xarray as xr
 
 from . import _kernel, kinematics, plugins, simulation
 from .controllers import ControllerContext, Observation, check_torque, resolve
 from .corrections import Corrections
 from .errors import ControllerError, ScenarioError, SimulationError
 from .scenarios import Scenario
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 __all__ = ["Simulator", "Truth", "run_controller", "EXTERNAL"]
 
@@ -227,16 +229,19 @@ class Simulator:
         ControllerError
             The run is not complete.
         """
-        return self._dataset(EXTERNAL)
+        from .dataset import to_dataset
 
-    def _dataset(self, controller: str) -> xr.Dataset:
+        return to_dataset(self._record(EXTERNAL))
+
+    def _record(self, controller: str) -> simulation.Record:
         if not self.done:
             raise ControllerError(f"Simulator.dataset: the run is not complete (sample {self._k} of {self.n})")
-        return simulation._dataset(self._prep, *self._plant.out, controller=controller)
+        return simulation._signals(self._prep, *self._plant.out, controller=controller)
 
 
-def run_controller(sc: Scenario, controller: object, *, corrections: Corrections | None = None) -> xr.Dataset:
-    """Run a scenario with a controller in the loop (what ``simulate(sc, controller=...)`` does).
+def run_controller(sc: Scenario, controller: object, *, corrections: Corrections | None = None) -> simulation.Record:
+    """Run a scenario with a controller in the loop: the run's :class:`~flexarm.simulation.Record`
+    (what ``simulate(sc, controller=...)`` makes its dataset of).
 
     Parameters
     ----------
@@ -267,4 +272,4 @@ def run_controller(sc: Scenario, controller: object, *, corrections: Corrections
         with guard:
             tau = step(k, obs)
         obs = sim._advance(check_torque(tau, where))
-    return sim._dataset(name)
+    return sim._record(name)
