@@ -85,6 +85,40 @@ def test_run_netcdf(tmp_path, capsys, expected):
     assert [p.name for p in tmp_path.iterdir()] == ["r.nc"]  # no temporary left behind
 
 
+# -- run: the simulation in a forked process, beside the dataset's imports -----------------------
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the run forks on Linux only")
+@pytest.mark.parametrize("threads", [1, 2], ids=["forked", "threads-running"])
+def test_run_forks_once_and_writes_the_same_file(tmp_path, capsys, expected, monkeypatch, threads):
+    """The run is computed in one forked process (none where a thread runs, which a fork would
+    not copy), and the file read back is the in-process dataset, to the bit, either way."""
+    forks = []
+    real_fork = os.fork
+    monkeypatch.setattr(os, "fork", lambda: forks.append(1) or real_fork())
+    monkeypatch.setattr(cli.threading, "active_count", lambda: threads)
+    out = tmp_path / "r.nc"
+    status, stdout, err = run(run_args(out), capsys)
+    assert (status, err) == (0, "") and "tcp error: max" in stdout
+    assert len(forks) == (1 if threads == 1 else 0)
+    xr.testing.assert_identical(flexarm.io.read_dataset(out), expected)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the run forks on Linux only")
+def test_computed_aside_returns_raises_and_reports_a_lost_child():
+    """What the forked process returns or raises comes back (an unexpected error with the
+    child's traceback as a note); a child that dies without a result is a SimulationError."""
+    assert cli._computed_aside(lambda: {"x": np.arange(3.0)}, meanwhile=("json",))["x"].tolist() == [0.0, 1.0, 2.0]
+    with pytest.raises(flexarm.errors.PathError, match="^off the workspace$"):
+        cli._computed_aside(lambda: (_ for _ in ()).throw(flexarm.errors.PathError("off the workspace")),
+                            meanwhile=())
+    with pytest.raises(ZeroDivisionError) as info:
+        cli._computed_aside(lambda: 1 / 0, meanwhile=())
+    assert "in the simulation process" in "".join(info.value.__notes__)
+    with pytest.raises(flexarm.errors.SimulationError, match="ended without a result .signal SIGKILL"):
+        cli._computed_aside(lambda: os.kill(os.getpid(), signal.SIGKILL), meanwhile=())
+
+
 def test_run_mat(tmp_path, capsys, expected):
     out = tmp_path / "r.mat"
     status, _, err = run(run_args(out), capsys)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, interruption
+from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption
 from .scenarios import MAX_SEED
 
 __all__ = ["main"]
@@ -96,9 +96,9 @@ def _scenario_from_args(args: argparse.Namespace):  # noqa: ANN202
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from . import simulate
     from .io import check_destination, format_for, write_dataset
     from .metrics import summary
+    from .simulation import record
 
     format_for(args.out, args.format)  # refuse a bad destination before computing
     check_destination(args.out)
@@ -108,7 +108,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         figure_format(args.plot)
         check_destination(args.plot)
     sc = _scenario_from_args(args)
-    ds = simulate(sc, controller=args.controller)  # a controller is loaded before anything runs
+    # a controller is loaded before anything runs
+    rec = _computed_aside(lambda: record(sc, controller=args.controller),
+                          meanwhile=("flexarm.dataset",) + (("flexarm.plotting",) if args.plot is not None else ()))
+    from .dataset import to_dataset
+
+    ds = to_dataset(rec)
     write_dataset(ds, args.out, args.format)
     s = summary(ds)
     print(f"scenario {sc.name}, path {sc.path.name}, seed {sc.seed}, Ts {sc.ts:g} s, "
@@ -121,6 +126,77 @@ def _cmd_run(args: argparse.Namespace) -> int:
         run_plot(ds, out=args.plot)
         print(f"plot -> {args.plot}")
     return 0
+
+
+def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str]) -> object:
+    """``compute()``, in a process forked for it while this one imports the modules ``meanwhile``.
+
+    A run's two halves import different packages: the simulation numba's target (half a
+    second: its typing and lowering registries, scipy.linalg for its BLAS check) and the
+    kernels, its dataset and file xarray and pandas (half a second). Imports hold the GIL, so
+    threads would take turns; two processes take both halves at once, and the run is what the
+    child sends back (pickled: its record, about 1 MB). Its errors come back the same way and
+    are raised here, so the command reports them as always; a signal (Ctrl-C, SIGTERM) reaches
+    both, and this process stops the child on its way out. The child computes exactly what
+    this process would (the same code on a copy of it), so the results are the same, to the
+    bit. Without fork (other systems than Linux, where forking a process with NumPy loaded is
+    not safe), or with threads running (a fork copies no thread), one after the other here.
+    """
+    import importlib
+
+    if not sys.platform.startswith("linux") or threading.active_count() > 1:
+        for name in meanwhile:
+            importlib.import_module(name)
+        return compute()
+    import pickle
+
+    sys.stdout.flush()  # the child must not print this process's buffered output again
+    sys.stderr.flush()
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: compute, send, leave without unwinding this process's stack
+        status = 1
+        try:
+            os.close(read)
+            try:
+                result = (True, compute())
+            except Exception as exc:  # noqa: BLE001 (sent to the parent, which raises it)
+                if not isinstance(exc, FlexarmError):
+                    import traceback
+
+                    exc.add_note(f"in the simulation process:\n{traceback.format_exc()}")
+                result = (False, exc)
+            with os.fdopen(write, "wb") as pipe:
+                pickle.dump(result, pipe, protocol=pickle.HIGHEST_PROTOCOL)
+            status = 0
+        except BaseException:  # noqa: BLE001, S110 (a signal, or a result that does not pickle: the parent reports)
+            pass
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(status)
+    os.close(write)
+    done = False
+    try:
+        for name in meanwhile:
+            importlib.import_module(name)
+        with os.fdopen(read, "rb") as pipe:
+            data = pipe.read()
+        _, status = os.waitpid(pid, 0)
+        done = True
+    finally:
+        if not done:  # interrupted here: stop the child too
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+    if not data:
+        why = (f"signal {signal.Signals(os.WTERMSIG(status)).name}" if os.WIFSIGNALED(status)
+               else f"exit status {os.waitstatus_to_exitcode(status)}")
+        raise SimulationError(f"the simulation process ended without a result ({why})")
+    ok, value = pickle.loads(data)
+    if not ok:
+        raise value
+    return value
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
