@@ -537,24 +537,27 @@ import numpy
 lap("import numpy")
 import numba
 lap("import numba (llvmlite)")
-import xarray
-lap("import xarray (pandas)")
 import flexarm.cli
 lap("import flexarm and its command line")
 import scipy.linalg.cython_blas
-lap("scipy.linalg, imported by numba's registries to check for BLAS (numba.np.linalg.ensure_blas)")
+lap("simulation: scipy.linalg, imported by numba's registries to check for BLAS (numba.np.linalg.ensure_blas)")
 from numba.core.registry import cpu_target
 cpu_target.target_context.refresh()
-lap("numba's target: typing and lowering registries")
-from flexarm import io, metrics, scenario, simulate
+lap("simulation: numba's target, typing and lowering registries")
+from flexarm import scenario
+from flexarm.simulation import record
 sc = scenario("sim1", "A")
-ds = simulate(sc)
-lap("first simulate: kernels loaded from numba's cache, and the run")
+rec = record(sc)
+lap("simulation: first run, kernels loaded from numba's cache")
+import flexarm.dataset
+lap("output: import xarray (pandas)")
+from flexarm import io, metrics
+ds = flexarm.dataset.to_dataset(rec)
 io.write_dataset(ds, sys.argv[1])
-lap("NetCDF write (netCDF4)")
+lap("output: dataset and NetCDF write (netCDF4)")
 metrics.summary(ds)
-lap("summary figures")
-simulate(sc)
+lap("output: summary figures")
+flexarm.simulate(sc)
 lap("(a warm simulate, for comparison)")
 heavy = [m for m in {heavy!r} if m in sys.modules]
 for name, seconds in laps:
@@ -584,32 +587,51 @@ def run_steps(out: str, repeat: int) -> tuple[dict[str, float], str]:
     return {name: statistics.median(v) for name, v in steps.items()}, heavy
 
 
+#: `flexarm run` with a thread running, which makes it compute the simulation in its own process
+#: after the imports of the dataset instead of in a forked one beside them (flexarm.cli._computed_aside).
+_RUN_UNFORKED = """
+import sys, threading
+threading.Thread(target=threading.Event().wait, daemon=True).start()
+from flexarm.cli import entry
+sys.argv[0] = "flexarm"
+entry()
+"""
+
+
 def section_command_line(repeat: int, readme: list[str]) -> list[str]:
-    """The second `flexarm run` to .nc: wall time, where it goes step by step, the heavy packages it imports."""
+    """The second `flexarm run` to .nc: wall time, forked and not, where it goes step by step, the heavy packages."""
     exe = shutil.which("flexarm") or str(Path(sys.executable).with_name("flexarm"))
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "r.nc")
         args = ["run", "--scenario", "sim1", "--path", "A", "--out", out]
         # the first run fills the caches a second run finds
         subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env())
-        times, start = [], []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            subprocess.run([exe, *args], check=True, capture_output=True)
-            times.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-c", "pass"], check=True)
-            start.append(time.perf_counter() - t0)
+        commands = {"forked": [exe, *args], "unforked": [sys.executable, "-c", _RUN_UNFORKED, *args],
+                    "start": [sys.executable, "-c", "pass"]}
+        times: dict[str, list[float]] = {name: [] for name in commands}
+        for _ in range(repeat):  # interleaved
+            for name, cmd in commands.items():
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True)
+                times[name].append(time.perf_counter() - t0)
         steps, heavy = run_steps(out, repeat)
-    wall = statistics.median(times)
+    wall, unforked = statistics.median(times["forked"]), statistics.median(times["unforked"])
     readme.append(f"- a second `flexarm run --scenario sim1 --path A` takes {wall:.2f} s of wall time, interpreter "
                   "start included")
-    rows = {"interpreter start and exit (`python -c pass`)": statistics.median(start), **steps}
+    rows = {"interpreter start and exit (`python -c pass`)": statistics.median(times["start"]), **steps}
+    sim = sum(v for k, v in steps.items() if k.startswith("simulation:"))
+    output = sum(v for k, v in steps.items() if k.startswith("output:"))
     return ["## Command line", "",
             f"- second `flexarm run --scenario sim1 --path A --out r.nc`, wall time including interpreter start "
             f"(median of {repeat}): **{wall:.2f} s** (target < 1.5 s)",
+            f"- the same command computing its simulation in its own process after the dataset's imports, instead of "
+            f"in a forked one beside them (a thread running; interleaved with the above): {unforked:.2f} s "
+            f"({unforked / wall:.2f}x the forked run's time)",
             f"- heavy packages in the process afterwards: {heavy.replace(',', ', ') or 'none'}", "",
-            f"Where the time goes: the same steps timed one by one in a fresh process (medians of {repeat}):", "",
+            f"Where the time goes: the same steps timed one by one in a fresh process (medians of {repeat}). After "
+            "importing flexarm the command forks: the child takes the steps marked simulation "
+            f"({sim * 1e3:.0f} ms here) and sends its record back, while the command takes those marked output "
+            f"({output * 1e3:.0f} ms), the imports first:", "",
             "| step | wall time |", "|---|---|",
             *[f"| {name} | {seconds * 1e3:.0f} ms |" for name, seconds in rows.items()], ""]
 

@@ -1,7 +1,8 @@
 """The ``ds.flexarm`` accessor on run datasets: ``ds.flexarm.plot()``, ``.tcp_error()``, ``.summary()``.
 
-Registered on :class:`xarray.Dataset` when flexarm is imported. Matplotlib is imported only when
-:meth:`FlexarmAccessor.plot` is called, so importing flexarm stays light::
+Registered on :class:`xarray.Dataset` when flexarm and xarray are both imported, whichever
+first (importing flexarm does not import xarray: flexarm's ``__init__`` registers it as xarray
+is imported). Matplotlib is imported only when :meth:`FlexarmAccessor.plot` is called::
 
     ds = flexarm.simulate(flexarm.scenario("sim1", "A"))
     ds.flexarm.summary()["tcp_err_max_mm"]
