@@ -89,18 +89,19 @@ def test_run_netcdf(tmp_path, capsys, expected):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the run forks on Linux only")
-@pytest.mark.parametrize("threads", [1, 2], ids=["forked", "threads-running"])
-def test_run_forks_once_and_writes_the_same_file(tmp_path, capsys, expected, monkeypatch, threads):
+@pytest.mark.parametrize("threads, debug, forked", [(1, (), 1), (2, (), 0), (1, ("--debug",), 0)],
+                         ids=["forked", "threads-running", "debug"])
+def test_run_forks_once_and_writes_the_same_file(tmp_path, capsys, expected, monkeypatch, threads, debug, forked):
     """The run is computed in one forked process (none where a thread runs, which a fork would
-    not copy), and the file read back is the in-process dataset, to the bit, either way."""
+    not copy, nor with --debug), and the file read back is the in-process dataset, to the bit."""
     forks = []
     real_fork = os.fork
     monkeypatch.setattr(os, "fork", lambda: forks.append(1) or real_fork())
     monkeypatch.setattr(cli.threading, "active_count", lambda: threads)
     out = tmp_path / "r.nc"
-    status, stdout, err = run(run_args(out), capsys)
+    status, stdout, err = run([*debug, *run_args(out)], capsys)
     assert (status, err) == (0, "") and "tcp error: max" in stdout
-    assert len(forks) == (1 if threads == 1 else 0)
+    assert len(forks) == forked
     xr.testing.assert_identical(flexarm.io.read_dataset(out), expected)
 
 

@@ -109,7 +109,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_destination(args.plot)
     sc = _scenario_from_args(args)
     # a controller is loaded before anything runs
-    rec = _computed_aside(lambda: record(sc, controller=args.controller),
+    rec = _computed_aside(lambda: record(sc, controller=args.controller), fork=not args.debug,
                           meanwhile=("flexarm.dataset",) + (("flexarm.plotting",) if args.plot is not None else ()))
     from .dataset import to_dataset
 
@@ -128,7 +128,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str]) -> object:
+def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str], fork: bool = True) -> object:
     """``compute()``, in a process forked for it while this one imports the modules ``meanwhile``.
 
     A run's two halves import different packages: the simulation numba's target (half a
@@ -139,12 +139,13 @@ def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str]) 
     are raised here, so the command reports them as always; a signal (Ctrl-C, SIGTERM) reaches
     both, and this process stops the child on its way out. The child computes exactly what
     this process would (the same code on a copy of it), so the results are the same, to the
-    bit. Without fork (other systems than Linux, where forking a process with NumPy loaded is
-    not safe), or with threads running (a fork copies no thread), one after the other here.
+    bit. Without ``fork`` (``--debug``: tracebacks from where the error is raised), on other
+    systems than Linux (where forking a process with NumPy loaded is not safe), or with threads
+    running (a fork copies no thread), one after the other here.
     """
     import importlib
 
-    if not sys.platform.startswith("linux") or threading.active_count() > 1:
+    if not fork or not sys.platform.startswith("linux") or threading.active_count() > 1:
         for name in meanwhile:
             importlib.import_module(name)
         return compute()
