@@ -831,21 +831,22 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
     for n in cov_names:
         v = {p: mean[("sim1", p, n)]["nees"] for p in paths_}
         overall = float(np.mean(list(v.values())))
-        low = [p for p in paths_ if not 1.0 <= v[p] <= 4.0]
-        verdict = ("yes" if 1.0 <= overall <= 4.0 else "no") + f" (mean {overall:.2f}" + (
-            f"; outside on {', '.join(low)})" if low else ")")
-        nees_missed += [n] if low else []
-        say(f"| sim1: `{n}` mean NEES in [1, 4] | " + " | ".join(f"{v[p]:.2f}" for p in paths_) + f" | {verdict} |")
+        outside = [p for p in paths_ if not 1.0 <= v[p] <= 4.0]
+        verdict = ("no" if outside else "yes") + f" (mean over paths {overall:.2f}" + (
+            f"; outside on {', '.join(outside)})" if outside else ")")
+        nees_missed += [n] if outside else []
+        say(f"| sim1: `{n}` mean NEES in [1, 4] on every path | " + " | ".join(f"{v[p]:.2f}" for p in paths_) + f" | {verdict} |")
     say()
     if nees_missed:
-        say(f"Where the sim1 NEES of {', '.join(f'`{n}`' for n in nees_missed)} is below 1 the covariance is "
-            "pessimistic. Why (measured setting by setting in docs/estimators.md, the filters' model): the "
-            "filters' white motor-torque noise stands for the torque ripple, which is not white (at speed its "
-            "power is mostly above the filter's bandwidth, at rest it is a constant that the disturbance state "
-            "takes), so it overstates the ripple's effect; a tenth of it makes the filters overconfident (NEES "
-            "2.5-15) and less accurate, so no scale of it is right. Not the link torque, the resolver's or the "
-            "disturbance's prior. Modelling the ripple's harmonics as states would fix it; not done. The "
-            "learners add the fit's uncertainty to this covariance.")
+        say(f"Where the sim1 NEES of {', '.join(f'`{n}`' for n in nees_missed)} is outside [1, 4] on a path: "
+            "the covariance is pessimistic where the NEES is below 1, most where the motors rest (path D: 45 % "
+            "of its samples). Measured on seeds 0-9 (docs/estimators.md, the filters' model): the torque ripple "
+            "modelled as it averages over a sample at the motor speed (the disturbance's walk following the "
+            "sample average's change, zero at rest, no white torque) lifts B and C into [1, 4] but leaves D at "
+            "0.84 (`ekf-cal`) and 0.97 (`rts-cal`), costs `rts-cal` 21 % of its accuracy on A and makes the "
+            "learners' score test fit damping and masses on sim1 B (`rts-fit` 7.9 um); not adopted. At rest the "
+            "pessimism comes from the noises kept for robustness (the link torque, the offset's walk), not from "
+            "the ripple. The learners add the fit's uncertainty to this covariance.")
         say()
     oof_summary = {(r["scenario"], r["path"], r["estimator"]): r for r in aggregate(oof)}
     say("### Model errors outside the family the learners always fit (sim1's sensors, the controller's model wrong)")

@@ -174,9 +174,13 @@ def ekf_noise(inp: EstimatorInput, *, calibrating: bool = False) -> EkfNoise:
     - ``r_acc = sigma_acc^2`` = 4e-4 (m/s^2)^2.
     - Motor torque error (the ripple, unknown to the filter): the power of the load-independent
       harmonics ``sum A_t^2 / 2`` = 2.6e-4 (N m)^2, plus the load-proportional term
-      ``(A_c tau_m)^2 / 2`` with the current commanded torque. Modelled as a torque that takes a
-      new independent value each sample (held over it: the ripple's frequency, up to ~700 Hz,
-      is above Nyquist, so successive samples are nearly uncorrelated at speed).
+      ``(A_c tau_m)^2 / 2`` with the current commanded torque (95 % of the power at 10 N m).
+      Modelled as a torque that takes a new independent value each sample, held over it, at
+      every motor speed: an overstatement (the load-dependent term, of order C = 3, turns at
+      most ~1 rad per sample on paths A-D, so successive samples are correlated, and at rest
+      it is a constant), which makes the calibrating filters' covariance pessimistic on sim1;
+      the speed-dependent intensities derived from the ripple's sample average were measured
+      and not adopted (docs/estimators.md, the filters' model).
     - Unmodelled link torque :data:`ARM_TORQUE_SIGMA`^2 per joint (see its note).
     - Initial state: static equilibrium of ``qa_ref[0]`` on the model, at rest; variances
       :data:`P0_ARM_SIGMA`^2 on the arm angles, ``r_qm / eta^2`` on the motor coordinates,
