@@ -3,7 +3,8 @@
 Pipeline (one stage per module): path sampled at Ts (:mod:`flexarm.paths`) -> motor reference
 and feed-forward (:mod:`flexarm.feedforward`) -> sampled closed loop with the effects, the robot
 integrated between samples (:mod:`flexarm._kernel`, compiled; or the readable NumPy reference
-loop of this module) -> sensors and signals as an ``xarray.Dataset`` (docs/model.md section 10).
+loop of this module) -> sensors and signals as NumPy arrays (:func:`record`, a :class:`Record`)
+-> an ``xarray.Dataset`` (:mod:`flexarm.dataset`; docs/model.md section 10).
 """
 
 from __future__ import annotations
@@ -100,6 +101,8 @@ class Record(NamedTuple):
     meta: dict[str, tuple[str, str, str]]
     #: The dataset's attributes: scenario, path, seed, ts, controller, version, settings as JSON.
     attrs: dict[str, object]
+
+
 #: The ``controller`` attribute of a run of the built-in PID (either engine).
 BUILT_IN = "pid (built-in)"
 
