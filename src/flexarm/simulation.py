@@ -18,7 +18,7 @@ import numpy as np
 from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
-from .errors import ParameterError, ScenarioError, SimulationError
+from .errors import ParameterError, ScenarioError, SimulationError, interruption
 from .feedforward import FeedForward, feedforward
 from .parameters import RobotParameters
 from .paths import PathSample
@@ -287,14 +287,20 @@ def record(
     loops = {"compiled": _closed_loop_compiled, "reference": _closed_loop_reference}
     if engine not in loops:
         raise ParameterError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
-    if controller is not None:
-        if engine != "compiled":
-            raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
-        from .stepping import run_controller
+    try:
+        if controller is not None:
+            if engine != "compiled":
+                raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
+            from .stepping import run_controller
 
-        return run_controller(sc, controller, corrections=corrections)
-    prep = prepare(sc, corrections, engine=engine)
-    return _signals(prep, *loops[engine](prep))
+            return run_controller(sc, controller, corrections=corrections)
+        prep = prepare(sc, corrections, engine=engine)
+        return _signals(prep, *loops[engine](prep))
+    except SystemError as exc:  # Ctrl-C that numba's dispatcher wrapped: the caller sees the Ctrl-C
+        stop = interruption(exc)
+        if stop is None:
+            raise
+        raise stop from None
 
 
 def _closed_loop_compiled(prep: Prepared) -> np.ndarray:
