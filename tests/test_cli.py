@@ -108,7 +108,8 @@ def test_run_forks_once_and_writes_the_same_file(tmp_path, capsys, expected, mon
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the run forks on Linux only")
 def test_computed_aside_returns_raises_and_reports_a_lost_child(monkeypatch):
     """What the forked process returns or raises comes back (an unexpected error with the
-    child's traceback as a note); a child that dies without a result is a SimulationError."""
+    child's traceback as a note); a child that dies, or whose result does not pickle, is a
+    SimulationError."""
     monkeypatch.setattr(cli.threading, "active_count", lambda: 1)  # forked even where other tests left threads
     assert cli._computed_aside(lambda: {"x": np.arange(3.0)}, meanwhile=("json",))["x"].tolist() == [0.0, 1.0, 2.0]
     with pytest.raises(flexarm.errors.PathError, match="^off the workspace$"):
@@ -119,6 +120,8 @@ def test_computed_aside_returns_raises_and_reports_a_lost_child(monkeypatch):
     assert "in the simulation process" in "".join(info.value.__notes__)
     with pytest.raises(flexarm.errors.SimulationError, match="ended without a result .signal SIGKILL"):
         cli._computed_aside(lambda: os.kill(os.getpid(), signal.SIGKILL), meanwhile=())
+    with pytest.raises(flexarm.errors.SimulationError, match="ended without a result .exit status 1"):
+        cli._computed_aside(lambda: (lambda: None), meanwhile=())  # a result that does not pickle
 
 
 def test_run_mat(tmp_path, capsys, expected):

@@ -131,11 +131,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str], fork: bool = True) -> object:
     """``compute()``, in a process forked for it while this one imports the modules ``meanwhile``.
 
-    A run's two halves import different packages: the simulation numba's target (half a
+    A run's two halves import different packages: its simulation needs numba's target (half a
     second: its typing and lowering registries, scipy.linalg for its BLAS check) and the
-    kernels, its dataset and file xarray and pandas (half a second). Imports hold the GIL, so
-    threads would take turns; two processes take both halves at once, and the run is what the
-    child sends back (pickled: its record, about 1 MB). Its errors come back the same way and
+    kernels, its dataset and file need xarray and pandas (half a second). Imports hold the GIL,
+    so threads would take turns; two processes take both halves at once, and the run is what
+    the child sends back (pickled: its record, about 1 MB). Its errors come back the same way and
     are raised here, so the command reports them as always; a signal (Ctrl-C, SIGTERM) reaches
     both, and this process stops the child on its way out. The child computes exactly what
     this process would (the same code on a copy of it), so the results are the same, to the
@@ -177,20 +177,18 @@ def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str], 
             sys.stderr.flush()
             os._exit(status)
     os.close(write)
-    done = False
-    try:
-        for name in meanwhile:
-            importlib.import_module(name)
-        with os.fdopen(read, "rb") as pipe:
+    with os.fdopen(read, "rb") as pipe:
+        try:
+            for name in meanwhile:
+                importlib.import_module(name)
             data = pipe.read()
-        _, status = os.waitpid(pid, 0)
-        done = True
-    finally:
-        if not done:  # interrupted here: stop the child too
+            _, status = os.waitpid(pid, 0)
+        except BaseException:  # interrupted here (Ctrl-C, SIGTERM): stop the child too
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
             os.waitpid(pid, 0)
-    if not data:
+            raise
+    if os.waitstatus_to_exitcode(status) != 0:  # killed, or its result did not pickle: nothing complete sent
         why = (f"signal {signal.Signals(os.WTERMSIG(status)).name}" if os.WIFSIGNALED(status)
                else f"exit status {os.waitstatus_to_exitcode(status)}")
         raise SimulationError(f"the simulation process ended without a result ({why})")
