@@ -154,3 +154,63 @@ def test_damping_and_mass_errors_are_learnt_where_the_record_shows_them():
     learnt = tcp_scores(learners.rts_fit(inp), truth)
     assert learnt["rmse_mm"] < 0.005 and learnt["rmse_mm"] < 0.05 * rmse_of(kalman.ekf(inp), truth) * 1e3
     assert learnt["nees"] < 10
+
+
+def correlated_problem(rng: np.random.Generator, *, n: int = 2000, block: int = 20, rho: float = 0.5,
+                       delta: float = 0.0):  # noqa: ANN201
+    """A linear least-squares problem in the learners' layout (four rows per sample, blocks of
+    ``block`` samples): two fitted columns, three tested ones (partly along the fitted), smooth in
+    time, and noise whose blocks are independent but correlated within (a random offset per
+    block carrying the fraction ``rho`` of the variance: the score's variance is then about
+    ``1 + rho (4 block - 1)`` times the white one). ``delta``: the tested columns' true
+    coefficient. Returns the Jacobian and the residuals after the fit of the first two columns."""
+    t = np.linspace(0.0, 1.0, 4 * n)
+    J1 = np.column_stack((np.ones_like(t), np.sin(2 * np.pi * t)))
+    J2 = np.column_stack((np.cos(3 * np.pi * t), t ** 2, np.sin(5 * np.pi * t))) + 0.5 * J1[:, [1, 0, 1]]
+    offset = np.repeat(rng.standard_normal(n // block), 4 * block)
+    y = np.sqrt(1 - rho) * rng.standard_normal(4 * n) + np.sqrt(rho) * offset + J2 @ np.full(3, delta)
+    r = y - J1 @ np.linalg.lstsq(J1, y, rcond=None)[0]
+    return np.column_stack((J1, J2)), r
+
+
+def test_score_test_is_the_sandwich_wald_statistic_of_the_wider_fit():
+    """By the Frisch-Waugh-Lovell theorem the robust statistic is the Wald statistic of the wider
+    least-squares fit's tested coefficients with the Huber-White covariance A^-1 B A^-1 (B from
+    the wider fit's residuals, summed per block), computed here the readable way; the white one
+    is the decrease of the cost by that fit."""
+    J, r = correlated_problem(np.random.default_rng(1), delta=0.02)
+    n_white, block, k = J.shape[0], 20, 3
+    beta = np.linalg.lstsq(J, r, rcond=None)[0]
+    e = r - J @ beta
+    B = np.zeros((5, 5))
+    for start in range(0, n_white, 4 * block):
+        s = J[start:start + 4 * block].T @ e[start:start + 4 * block]
+        B += np.outer(s, s)
+    A_inv = np.linalg.inv(J.T @ J)
+    cov = A_inv @ B @ A_inv
+    wald = beta[2:] @ np.linalg.solve(cov[2:, 2:], beta[2:])
+    out = learners.score_test(J, r, k, n_white, block)
+    assert out.blocks == n_white // (4 * block)
+    np.testing.assert_allclose(out.robust, wald, rtol=1e-9)
+    np.testing.assert_allclose(out.white, r @ r - e @ e, rtol=1e-9)
+    too_few = learners.score_test(J[: 4 * 3 * block], r[: 4 * 3 * block], k, 4 * 3 * block, block)
+    assert too_few.blocks == 3 and too_few.robust == too_few.white  # no spread to measure from 3 blocks
+
+
+def test_score_test_holds_its_size_under_correlated_noise_and_finds_a_misfit():
+    """Where the tested columns are not needed, the white prediction is inflated by the noise's
+    correlation (here ~40 times: its mean is ~40 k) while the robust statistic stays a chi-square
+    with k = 3 degrees of freedom (mean 3 up to the (m-k-1)/m bias of B's inverse over m = 100
+    blocks; 5 % above chi2's 95 % point); where they are needed it grows without the bound of
+    about m that a spread measured from the misfit's own residuals would set."""
+    from scipy import stats
+
+    rng = np.random.default_rng(7)
+    null = [learners.score_test(*correlated_problem(rng), 3, 8000, 20) for _ in range(400)]
+    white = np.array([t.white for t in null])
+    robust = np.array([t.robust for t in null])
+    assert np.mean(white) > 10 * 3
+    assert 2.7 < np.mean(robust) < 3.6, np.mean(robust)
+    assert 0.02 < np.mean(robust > stats.chi2.ppf(0.95, 3)) < 0.1
+    misfit = learners.score_test(*correlated_problem(rng, delta=3.0), 3, 8000, 20)
+    assert misfit.robust > 10 * misfit.blocks, misfit

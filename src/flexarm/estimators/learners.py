@@ -34,7 +34,7 @@ from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
 from .kalman import CALIBRATING, EkfNoise, ekf_noise, run_filter, tcp_covariance
 
-__all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "EXTENSIONS", "GROUPS", "ModelFit", "fit_model", "scaled_model", "ekf_fit", "rts_fit"]
+__all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "EXTENSIONS", "GROUPS", "ModelFit", "ScoreTest", "fit_model", "score_test", "scaled_model", "ekf_fit", "rts_fit"]
 
 #: The groups of model parameters the learner scales, one factor per joint (link masses: per
 #: link), and the :class:`~flexarm.parameters.RobotParameters` fields each factor multiplies.
@@ -107,8 +107,13 @@ class ModelFit:
     evaluations : int
         Filter passes run.
     extension_gains : tuple of float
-        Per stage of extensions, the score test's predicted decrease of the cost with the
-        stage's factors free too; they were fitted if it exceeded ``ln(4 n)`` per factor.
+        Per stage of extensions, the score test's statistic (:attr:`ScoreTest.robust`: the
+        stage's score against its measured spread); its factors were fitted if it exceeded
+        ``ln(4 n)`` per factor.
+    extension_predictions : tuple of float
+        Per stage, the predicted decrease of the cost with its factors free if the innovations
+        were white (:attr:`ScoreTest.white`), for comparison: the innovations' correlation
+        over ~0.1 s overstates it.
     """
 
     names: tuple[str, ...]
@@ -118,6 +123,7 @@ class ModelFit:
     mean_white2: float
     evaluations: int
     extension_gains: tuple[float, ...] = ()
+    extension_predictions: tuple[float, ...] = ()
 
     @property
     def sigma(self) -> np.ndarray:
@@ -199,6 +205,7 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     active = list(names[: 2 * len(tuple(parameters))])  # the factors of the current problem, in order
     nz = noise if noise is not None else ekf_noise(inp, calibrating=True)
     n_white = 4 * inp.n
+    block = max(1, round(SCORE_BLOCK / inp.ts))
     count = [0]
 
     def residuals(log_theta: np.ndarray) -> np.ndarray:
@@ -237,17 +244,17 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
             wide = np.concatenate((sol.x, np.zeros(k)))
             r = np.concatenate((sol.fun, np.zeros(k)))
             J = np.column_stack((np.vstack((sol.jac, np.zeros((k, fitted)))), jacobian(wide, r, k)))
-            step = np.linalg.lstsq(J, r, rcond=None)[0]
-            gains.append(float(r @ r - (r - J @ step) @ (r - J @ step)))
-            if gains[-1] > k * math.log(n_white):
+            gains.append(score_test(J, r, k, n_white, block))
+            if gains[-1].robust > k * math.log(n_white):
                 sol = solve(wide, r, J)
             else:
                 del active[fitted:]
     names = tuple(active)
     white2 = float(np.mean(sol.fun[:n_white] ** 2))
-    log_cov = _sandwich(sol.jac, sol.fun, n_white, max(1, round(SCORE_BLOCK / inp.ts)))
+    log_cov = _sandwich(sol.jac, sol.fun, n_white, block)
     scale = np.exp(sol.x)
-    return ModelFit(names, scale, log_cov, scaled_model(inp.model, names, scale), white2, count[0], tuple(gains))
+    return ModelFit(names, scale, log_cov, scaled_model(inp.model, names, scale), white2, count[0],
+                    tuple(g.robust for g in gains), tuple(g.white for g in gains))
 
 
 @dataclass(frozen=True)
@@ -313,6 +320,75 @@ def _sandwich(J: np.ndarray, r: np.ndarray, n_white: int, block: int) -> np.ndar
     g = (J[:m] * r[:m, None]).reshape(-1, 4 * block, J.shape[1]).sum(axis=1)
     cov = A_inv @ (g.T @ g) @ A_inv
     return 0.5 * (cov + cov.T)
+
+
+@dataclass(frozen=True)
+class ScoreTest:
+    """The score (Lagrange-multiplier) test of :func:`score_test` for factors held at their value.
+
+    Attributes
+    ----------
+    white : float
+        The Gauss-Newton prediction of the cost's decrease with the factors free, ``g^T V^-1 g``
+        with ``g`` their score and ``V`` its variance if the whitened innovations were white
+        (the information): chi-square with ``k`` degrees of freedom where that holds [-].
+    robust : float
+        The same score against its variance measured over blocks (``g^T B^-1 g``), robust to
+        the innovations' correlation within a block; :attr:`white` where the record has too few
+        blocks to measure it (no more than ``k``) [-].
+    blocks : int
+        The blocks the variance was measured over.
+    """
+
+    white: float
+    robust: float
+    blocks: int
+
+
+def score_test(J: np.ndarray, r: np.ndarray, k: int, n_white: int, block: int) -> ScoreTest:
+    """The score test of the last ``k`` columns of a least-squares problem at the fit of the others.
+
+    Parameters
+    ----------
+    J : ndarray, shape (N, p)
+        The Jacobian of the residuals in all ``p`` factors, the last ``k`` those tested; its first
+        ``n_white`` rows are whitened innovations, four per sample (the rest: the prior's) [-].
+    r : ndarray, shape (N,)
+        The residuals at the fit of the first ``p - k`` factors (the tested ones at their value) [-].
+    k : int
+        The factors tested.
+    n_white : int
+        The rows of innovations, in time order.
+    block : int
+        Samples per block over which the score's terms may be correlated (independent between
+        blocks: :data:`SCORE_BLOCK`).
+
+    Returns
+    -------
+    ScoreTest
+        ``white``: ``g^T (J2^T J2)^-1 g``, with ``J2`` the tested columns less their least-squares
+        fit by the others (the efficient score: what the fitted factors cannot absorb) and
+        ``g = J2^T r``; ``robust``: ``g^T B^-1 g`` with ``B`` the sum over the whole blocks of
+        the outer product of each block's score ``sum J2_k^T e_k``, where ``e = r - J s`` are the
+        residuals after the linearised fit of all ``p`` (the noise, as the sandwich covariance
+        of the wider fit measures it). The residuals ``r`` themselves would not do where the
+        factors are needed: their misfit, not the noise, would then make the blocks' scores
+        spread, and bound the statistic by about the number of blocks. It is the Wald
+        statistic of the one Gauss-Newton step in the tested factors with the sandwich
+        covariance; chi-square with ``k`` degrees of freedom where the blocks are many and
+        independent, whatever the correlation within a block.
+    """
+    J1, J2 = J[:, :-k], J[:, -k:]
+    if J1.shape[1]:
+        J2 = J2 - J1 @ np.linalg.lstsq(J1, J2, rcond=None)[0]
+    g = J2.T @ r
+    white = float(g @ np.linalg.solve(J2.T @ J2, g))
+    m = n_white // (4 * block)
+    if m <= k:
+        return ScoreTest(white, white, m)
+    e = (r - J @ np.linalg.lstsq(J, r, rcond=None)[0])[: 4 * block * m]
+    sums = (J2[: 4 * block * m] * e[:, None]).reshape(m, 4 * block, k).sum(axis=1)
+    return ScoreTest(white, float(g @ np.linalg.solve(sums.T @ sums, g)), m)
 
 
 def ekf_fit(inp: EstimatorInput, noise: EkfNoise | None = None) -> Estimate:
