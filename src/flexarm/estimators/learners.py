@@ -175,8 +175,10 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     First the factors of ``parameters`` (stiffness and friction per joint, by default); then,
     for each stage of ``extensions`` in turn (damping per joint and mass per link; then the
     spring's and the friction's shape), a score test asks whether its factors would explain the
-    record better: if the Gauss-Newton prediction of the cost's decrease with them free exceeds
-    the Bayesian information criterion's price, ``ln(4 n)`` per factor, they are fitted too. So
+    record better: if their score, against its spread measured over blocks of
+    :data:`SCORE_BLOCK` (:func:`score_test`: the innovations are correlated within a block,
+    which the Gauss-Newton prediction of the cost's decrease ignores), exceeds the Bayesian
+    information criterion's price, ``ln(4 n)`` per factor, they are fitted too. So
     a model error in these is learnt where the record shows it (the innovations the fitted
     model leaves are the evidence), and otherwise the poorly determined factors are left at 1
     instead of adding their noise (docs/estimators.md).
