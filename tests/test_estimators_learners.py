@@ -176,8 +176,10 @@ def correlated_problem(rng: np.random.Generator, *, n: int = 2000, block: int = 
 def test_score_test_is_the_sandwich_wald_statistic_of_the_wider_fit():
     """By the Frisch-Waugh-Lovell theorem the robust statistic is the Wald statistic of the wider
     least-squares fit's tested coefficients with the Huber-White covariance A^-1 B A^-1 (B from
-    the wider fit's residuals, summed per block), computed here the readable way; the white one
-    is the decrease of the cost by that fit."""
+    the wider fit's residuals, summed per block), computed here the readable way, where the
+    noise is more correlated than white in every direction (rho = 0.5); the white one is the
+    decrease of the cost by that fit. Where the noise of each block sums to zero (B ~ 0, less
+    spread than white in every direction) the robust one is the white one."""
     J, r = correlated_problem(np.random.default_rng(1), delta=0.02)
     n_white, block, k = J.shape[0], 20, 3
     beta = np.linalg.lstsq(J, r, rcond=None)[0]
@@ -193,6 +195,10 @@ def test_score_test_is_the_sandwich_wald_statistic_of_the_wider_fit():
     assert out.blocks == n_white // (4 * block)
     np.testing.assert_allclose(out.robust, wald, rtol=1e-9)
     np.testing.assert_allclose(out.white, r @ r - e @ e, rtol=1e-9)
+    anti = e - np.repeat(e.reshape(-1, 4 * block).mean(axis=1), 4 * block)  # zero per block
+    y = anti + J[:, 2:] @ np.array([0.05, 0.1, 0.0])
+    flat = learners.score_test(J, y - J[:, :2] @ np.linalg.lstsq(J[:, :2], y, rcond=None)[0], k, n_white, block)
+    assert flat.white > 1 and flat.robust == pytest.approx(flat.white, rel=1e-9)
     too_few = learners.score_test(J[: 4 * 3 * block], r[: 4 * 3 * block], k, 4 * 3 * block, block)
     assert too_few.blocks == 3 and too_few.robust == too_few.white  # no spread to measure from 3 blocks
 

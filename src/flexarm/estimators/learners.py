@@ -335,9 +335,9 @@ class ScoreTest:
         with ``g`` their score and ``V`` its variance if the whitened innovations were white
         (the information): chi-square with ``k`` degrees of freedom where that holds [-].
     robust : float
-        The same score against its variance measured over blocks (``g^T B^-1 g``), robust to
-        the innovations' correlation within a block; :attr:`white` where the record has too few
-        blocks to measure it (no more than ``k``) [-].
+        The same score against its variance measured over blocks (``g^T B^-1 g``, ``B`` no
+        smaller than the white one), robust to the innovations' correlation within a block;
+        :attr:`white` where the record has too few blocks to measure it (no more than ``k``) [-].
     blocks : int
         The blocks the variance was measured over.
     """
@@ -373,24 +373,30 @@ def score_test(J: np.ndarray, r: np.ndarray, k: int, n_white: int, block: int) -
         ``g = J2^T r``; ``robust``: ``g^T B^-1 g`` with ``B`` the sum over the whole blocks of
         the outer product of each block's score ``sum J2_k^T e_k``, where ``e = r - J s`` are the
         residuals after the linearised fit of all ``p`` (the noise, as the sandwich covariance
-        of the wider fit measures it). The residuals ``r`` themselves would not do where the
-        factors are needed: their misfit, not the noise, would then make the blocks' scores
-        spread, and bound the statistic by about the number of blocks. It is the Wald
-        statistic of the one Gauss-Newton step in the tested factors with the sandwich
-        covariance; chi-square with ``k`` degrees of freedom where the blocks are many and
-        independent, whatever the correlation within a block.
+        of the wider fit measures it), and ``B`` never taken below ``J2^T J2``: in the
+        eigenvectors of ``(J2^T J2)^-1 B`` an inflation below 1 counts as 1. The residuals ``r``
+        themselves would not do where the factors are needed: their misfit, not the noise,
+        would then make the blocks' scores spread, and bound the statistic by about the number
+        of blocks. Without the floor it is the Wald statistic of the one Gauss-Newton step in
+        the tested factors with the sandwich covariance, chi-square with ``k`` degrees of
+        freedom where the blocks are many and independent, whatever the correlation within a
+        block; the floor keeps a direction whose score falls in a few blocks, where ``B``
+        measured over few blocks can come out 100 times too small, from looking significant
+        (so it never exceeds the white prediction).
     """
     J1, J2 = J[:, :-k], J[:, -k:]
     if J1.shape[1]:
         J2 = J2 - J1 @ np.linalg.lstsq(J1, J2, rcond=None)[0]
-    g = J2.T @ r
-    white = float(g @ np.linalg.solve(J2.T @ J2, g))
+    L = np.linalg.cholesky(J2.T @ J2)
+    z = np.linalg.solve(L, J2.T @ r)  # the score, whitened by its variance if the noise were white
+    white = float(z @ z)
     m = n_white // (4 * block)
     if m <= k:
         return ScoreTest(white, white, m)
     e = (r - J @ np.linalg.lstsq(J, r, rcond=None)[0])[: 4 * block * m]
     sums = (J2[: 4 * block * m] * e[:, None]).reshape(m, 4 * block, k).sum(axis=1)
-    return ScoreTest(white, float(g @ np.linalg.solve(sums.T @ sums, g)), m)
+    inflation, Q = np.linalg.eigh(np.linalg.solve(L, np.linalg.solve(L, sums.T @ sums).T))
+    return ScoreTest(white, float(np.sum((Q.T @ z) ** 2 / np.maximum(inflation, 1.0))), m)
 
 
 def ekf_fit(inp: EstimatorInput, noise: EkfNoise | None = None) -> Estimate:
