@@ -70,9 +70,11 @@ def test_fit_learns_sim2s_stiffness_and_friction(sim2_d, sim2_d_fit):
     np.testing.assert_allclose(fit.scale[2:], truth[2:], rtol=1e-2)
     assert np.all(np.abs(np.log(fit.scale / truth)) < 3 * fit.sigma), (fit.scale, fit.sigma)
     assert fit.mean_white2 < 1.3  # the innovations are consistent again (55 on the given model)
-    # neither stage of the score test asks for more (measured 1.2 and 17.5 against 4 and 8 ln(4 n))
+    # neither stage of the score test asks for more (measured 1.1 and 6.1 against 4 and 8 ln(4 n);
+    # the white predictions 1.2 and 17.6, which the measured spread never exceeds)
     price = np.log(4 * inp.n) * np.array([4, 8])
     assert len(fit.extension_gains) == 2 and np.all(np.array(fit.extension_gains) < price / 2), fit.extension_gains
+    assert np.all(np.array(fit.extension_gains) <= fit.extension_predictions)
     assert fit.model == learners.scaled_model(inp.model, fit.names, fit.scale)
 
 
