@@ -614,4 +614,4 @@ def test_ctrl_c_inside_numbas_dispatcher_reaches_the_caller_as_ctrl_c(monkeypatc
     monkeypatch.setattr(simulation, "_closed_loop_compiled", closed_loop)
     with pytest.raises(raised) as info:
         simulate(scenario("ideal", "A"))
-    assert info.value is cause or isinstance(info.value, SystemError)
+    assert (info.value if raised is KeyboardInterrupt else info.value.__cause__) is cause

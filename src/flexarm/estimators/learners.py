@@ -318,10 +318,17 @@ def _sandwich(J: np.ndarray, r: np.ndarray, n_white: int, block: int) -> np.ndar
     stiffness, and friction's correlated errors make it too narrow (docs/estimators.md).
     """
     A_inv = np.linalg.inv(J.T @ J)
+    cov = A_inv @ _block_spread(J, r, n_white, block) @ A_inv
+    return 0.5 * (cov + cov.T)
+
+
+def _block_spread(J: np.ndarray, r: np.ndarray, n_white: int, block: int) -> np.ndarray:
+    """The score's spread measured over blocks: the sum over the whole blocks of ``block``
+    samples (in the first ``n_white`` rows, four per sample) of the outer product of each
+    block's score ``sum J_k^T r_k``, shape (p, p) for ``J`` of shape (N, p)."""
     m = (n_white // (4 * block)) * 4 * block
     g = (J[:m] * r[:m, None]).reshape(-1, 4 * block, J.shape[1]).sum(axis=1)
-    cov = A_inv @ (g.T @ g) @ A_inv
-    return 0.5 * (cov + cov.T)
+    return g.T @ g
 
 
 @dataclass(frozen=True)
@@ -393,9 +400,8 @@ def score_test(J: np.ndarray, r: np.ndarray, k: int, n_white: int, block: int) -
     m = n_white // (4 * block)
     if m <= k:
         return ScoreTest(white, white, m)
-    e = (r - J @ np.linalg.lstsq(J, r, rcond=None)[0])[: 4 * block * m]
-    sums = (J2[: 4 * block * m] * e[:, None]).reshape(m, 4 * block, k).sum(axis=1)
-    inflation, Q = np.linalg.eigh(np.linalg.solve(L, np.linalg.solve(L, sums.T @ sums).T))
+    e = r - J @ np.linalg.lstsq(J, r, rcond=None)[0]
+    inflation, Q = np.linalg.eigh(np.linalg.solve(L, np.linalg.solve(L, _block_spread(J2, e, n_white, block)).T))
     return ScoreTest(white, float(np.sum((Q.T @ z) ** 2 / np.maximum(inflation, 1.0))), m)
 
 
