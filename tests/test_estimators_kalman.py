@@ -296,6 +296,34 @@ def test_rts_cal_on_sim1_against_the_strongest_baseline(sim1_a):
         assert 1.0 < tcp_scores(est, truth)["nees"] < 4.0
 
 
+def test_link_residual_is_what_the_model_leaves_out_on_sim1():
+    """kalman.LINK_RESIDUAL_SIGMA is measured, not chosen: from the true state at every sample of
+    sim1 D (replayed under the recorded torques: the recorded arm angles to the bit), one sample
+    of the simulator's integrator on the controller's model, the commanded torque plus the torque
+    ripple's value at the sample held (what the filters' white held motor torque stands for),
+    against the true robot's; the link rates' difference times the arm inertia over ts is the
+    link-side torque the filters' model leaves out (the ripple's variation within the sample,
+    through the spring). Its RMS per joint (measured 0.0045 and 0.0040 N m) is at most the
+    constant, and more than half of it: the constant is that residual, not a margin."""
+    sc = flexarm.scenario("sim1", "D", seed=0)
+    prep, ds = simulation.prepare(sc), flexarm.simulate(sc)
+    inp = estimator_input(ds, sc)
+    tau, ripple, ts = ds["tau_m"].values, ds["tau_ripple"].values, sc.ts
+    p = _kernel.pack_robot(prep.robot, sc.controller)
+    e = _kernel.pack_effects(sc.torque_ripple, sc.resolver_ripple, sc.motor_chirp, sc.tcp_force, sc.path.duration)
+    p_model, e_none = _kernel.pack_robot(inp.model), np.zeros(_kernel.N_EFFECTS)
+    x, residual = prep.x0.copy(), []
+    for k in range(inp.n - 1):
+        x_true, x_model = x.copy(), x.copy()
+        _kernel.rk4_interval(x_true, tau[k], k * ts, ts, prep.n_sub, p, e)
+        _kernel.rk4_interval(x_model, tau[k] + ripple[k], k * ts, ts, prep.n_sub, p_model, e_none)
+        residual.append(dynamics.arm_mass_matrix(x[:2], prep.robot) @ (x_true - x_model)[4:6] / ts)
+        x = x_true
+        np.testing.assert_array_equal(x[:2], ds["qa"].values[k + 1])
+    rms = np.sqrt(np.mean(np.square(residual), axis=0))
+    assert np.all(rms <= kalman.LINK_RESIDUAL_SIGMA) and rms.max() > 0.5 * kalman.LINK_RESIDUAL_SIGMA, rms
+
+
 def test_calibrating_filter_follows_a_drift_that_drifts():
     """sim5: the offset walks by ~0.1 m/s^2 over the run; the smoothed offset state follows it
     to ~0.01 m/s^2 RMS (measured 0.014, 0.007 on B), where a constant would be off by ~0.04."""

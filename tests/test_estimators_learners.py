@@ -7,8 +7,11 @@ are 1/1.2 and 1/1.5).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from scipy.optimize import minimize_scalar
 
 import flexarm
 from flexarm.errors import EstimatorError
@@ -78,6 +81,16 @@ def test_fit_learns_sim2s_stiffness_and_friction(sim2_d, sim2_d_fit):
     assert fit.model == learners.scaled_model(inp.model, fit.names, fit.scale)
 
 
+def test_link_torque_is_small_on_the_fitted_model_and_large_on_the_wrong_one(sim2_d, sim2_d_fit):
+    """The link torque's intensity by maximum likelihood: on the fitted model what a right model
+    leaves out (the likelihood lowest at the bound, kalman.LINK_RESIDUAL_SIGMA = 0.005 N m), on
+    the controller's model, 20 % too stiff, at least a hundred times that (measured: the upper
+    bound, 10 N m)."""
+    _, _, inp = sim2_d
+    assert sim2_d_fit.link_torque == kalman.LINK_RESIDUAL_SIGMA
+    assert learners.link_torque(inp, inp.model, learners.fit_noise(inp)) > 100 * kalman.LINK_RESIDUAL_SIGMA
+
+
 def test_fit_is_the_same_whatever_the_threads(sim2_d, sim2_d_fit, monkeypatch):
     """The filter passes run in parallel threads; on one thread the fit is the same, bit for bit
     (the trials are chosen by their values, in a fixed order, never by which finishes first)."""
@@ -86,6 +99,7 @@ def test_fit_is_the_same_whatever_the_threads(sim2_d, sim2_d_fit, monkeypatch):
     assert serial.names == sim2_d_fit.names and serial.evaluations == sim2_d_fit.evaluations
     np.testing.assert_array_equal(serial.scale, sim2_d_fit.scale)
     np.testing.assert_array_equal(serial.log_cov, sim2_d_fit.log_cov)
+    assert serial.link_torque == sim2_d_fit.link_torque
 
 
 def test_gauss_newton_solves_a_nonlinear_least_squares_problem():
@@ -156,6 +170,68 @@ def test_damping_and_mass_errors_are_learnt_where_the_record_shows_them():
     learnt = tcp_scores(learners.rts_fit(inp), truth)
     assert learnt["rmse_mm"] < 0.005 and learnt["rmse_mm"] < 0.05 * rmse_of(kalman.ekf(inp), truth) * 1e3
     assert learnt["nees"] < 10
+
+
+#: The synthetic state's decay per sample, its measurement noise's standard deviation and the
+#: record's length (of the ML intensity tests).
+DECAY, R_SIGMA, SAMPLES = 0.95, 0.2, 4000
+
+
+def scalar_nll(y: np.ndarray, sigma: float) -> float:
+    """The exact negative log-likelihood (up to a constant) of ``y`` under the scalar model
+    ``x_{k+1} = DECAY x_k + w_k`` (``w ~ N(0, sigma^2)``), ``y_k = x_k + v_k`` (``v ~ N(0,
+    R_SIGMA^2)``), ``x_0`` from its stationary law: half the sum of ``log S_k + nu_k^2 / S_k`` over
+    a scalar Kalman filter's innovations, written here independently of the compiled filter."""
+    x, p, total = 0.0, sigma**2 / (1 - DECAY**2), 0.0
+    for yk in y:
+        s = p + R_SIGMA**2
+        nu = yk - x
+        total += math.log(s) + nu * nu / s
+        gain = p / s
+        x, p = DECAY * (x + gain * nu), DECAY**2 * (1 - gain) * p + sigma**2
+    return 0.5 * total
+
+
+def scalar_record(sigma: float, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = np.empty(SAMPLES)
+    x[0] = rng.standard_normal() * sigma / math.sqrt(1 - DECAY**2)
+    for k in range(1, SAMPLES):
+        x[k] = DECAY * x[k - 1] + sigma * rng.standard_normal()
+    return x + R_SIGMA * rng.standard_normal(SAMPLES)
+
+
+@pytest.mark.parametrize("sigma, seed", [(0.013, 3), (0.05, 0), (0.3, 1), (1.0, 2)])
+def test_intensity_ml_recovers_a_known_process_noise(sigma, seed, monkeypatch):
+    """On a linear Gaussian record with a known process-noise level the search finds the
+    maximum-likelihood level: within three of its standard errors (from the likelihood's
+    curvature in log sigma, Fisher's information; 0.012-0.11 here) of the truth, within a
+    tenth of one of scipy's bounded search over the whole range, and the same however many
+    points run at a time. Then with the truth below the range: its lower bound."""
+    y = scalar_record(sigma, seed)
+
+    def nll(s: float) -> float:
+        return scalar_nll(y, s)
+
+    found = learners.intensity_ml(nll, 0.005, 10.0)
+    u, h = math.log(found), 0.01
+    se = 1.0 / math.sqrt((nll(math.exp(u + h)) - 2.0 * nll(found) + nll(math.exp(u - h))) / h**2)
+    assert abs(u - math.log(sigma)) < 3.0 * se, (found, se)
+    whole = minimize_scalar(lambda v: nll(math.exp(v)), bounds=(math.log(0.005), math.log(10.0)),
+                            method="bounded", options={"xatol": 1e-6})
+    assert abs(u - whole.x) < 0.1 * se, (found, math.exp(whole.x), se)
+    for workers in (1, 3):
+        monkeypatch.setattr(learners, "_workers", lambda w=workers: w)
+        assert learners.intensity_ml(nll, 0.005, 10.0) == found
+    assert learners.intensity_ml(nll, 4.0 * sigma, 10.0) == 4.0 * sigma
+
+
+def test_intensity_ml_at_the_bounds_and_where_a_pass_fails():
+    """A likelihood still falling at the upper end gives the end; one that cannot be evaluated
+    below some level (inf: a diverged filter) is minimised above it."""
+    assert learners.intensity_ml(lambda s: -s, 0.01, 1.0) == 1.0  # the grid 0.01, 0.02, ..., 0.64, 1
+    found = learners.intensity_ml(lambda s: math.inf if s < 0.1 else (math.log(s) - math.log(0.3)) ** 2, 0.01, 10.0)
+    assert found == pytest.approx(0.3, rel=0.02)
 
 
 def correlated_problem(rng: np.random.Generator, *, n: int = 2000, block: int = 20, rho: float = 0.5,

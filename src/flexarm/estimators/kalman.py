@@ -116,12 +116,24 @@ class EkfNoise:
                 raise EstimatorError(f"EkfNoise.{name} = 0: must be > 0")
 
 
-#: Unmodelled link-side torque [N m] (standard deviation, per joint): 0.1 % of the gravity
-#: load on joint 1 (~1000 N m on paths A-D). Through the arm inertia (~160 kg m^2) it is an
-#: arm acceleration of ~0.006 rad/s^2, ~0.012 m/s^2 at the tcp: about the accelerometer's
-#: noise level, so the filter leans on its model between samples but follows the
-#: accelerometer where the two disagree persistently.
+#: Unmodelled link-side torque [N m] (standard deviation, per joint) of the filters that report
+#: no covariance (:func:`ekf`, :func:`ekf_bias`) and of the learners' fit, where the model may be
+#: wrong: 0.1 % of the gravity load on joint 1 (~1000 N m on paths A-D). Through the arm
+#: inertia (~160 kg m^2) it is an arm acceleration of ~0.006 rad/s^2, ~0.012 m/s^2 at the tcp:
+#: about the accelerometer's noise level, so the filter leans on its model between samples but
+#: follows the accelerometer where the two disagree persistently.
 ARM_TORQUE_SIGMA = 1.0
+#: Link-side torque [N m] (standard deviation, per joint) that the calibrating filters' model
+#: leaves out on a record of its own family (the model right, the sensors' errors learnt: sim1,
+#: sim3-sim5). Measured: from the true state at every sample of sim1 (seed 0), the filter's
+#: prediction over the sample (the simulator's integrator on the controller's model, the
+#: commanded torque plus the torque ripple's value at the sample held: what the filter's white
+#: held motor torque stands for) against the true robot's, the link rates' difference times
+#: the arm inertia over ``ts``: 0.0030, 0.0038, 0.0035, 0.0045 N m RMS on paths A-D (the larger
+#: joint; 0.002-0.003 with the ripple's sample average held), the ripple's variation within the
+#: sample reaching the arm through the spring. 0.005 N m covers the largest; the learners
+#: estimate theirs from the record, no lower than this (:func:`flexarm.estimators.learners.fit_model`).
+LINK_RESIDUAL_SIGMA = 0.005
 #: Initial arm-angle standard deviation [rad]: 10 % of the ~1 mrad static deflection (the
 #: model's equilibrium may differ from the robot's by its stiffness error).
 P0_ARM_SIGMA = 1e-4
@@ -181,7 +193,9 @@ def ekf_noise(inp: EstimatorInput, *, calibrating: bool = False) -> EkfNoise:
       it is a constant), which makes the calibrating filters' covariance pessimistic on sim1;
       the speed-dependent intensities derived from the ripple's sample average were measured
       and not adopted (docs/estimators.md, the filters' model).
-    - Unmodelled link torque :data:`ARM_TORQUE_SIGMA`^2 per joint (see its note).
+    - Unmodelled link torque per joint: :data:`ARM_TORQUE_SIGMA`^2 (a model error's allowance),
+      or with ``calibrating`` :data:`LINK_RESIDUAL_SIGMA`^2, what the model leaves out where it
+      is right (see their notes).
     - Initial state: static equilibrium of ``qa_ref[0]`` on the model, at rest; variances
       :data:`P0_ARM_SIGMA`^2 on the arm angles, ``r_qm / eta^2`` on the motor coordinates,
       :data:`P0_RATE_SIGMA`^2 on the rates.
@@ -203,7 +217,7 @@ def ekf_noise(inp: EstimatorInput, *, calibrating: bool = False) -> EkfNoise:
         r_acc=noise.sigma_acc**2,
         torque_const=sum(a * a for a in ripple.A_t) / 2.0,
         torque_rel=ripple.A_c**2 / 2.0,
-        arm_torque=ARM_TORQUE_SIGMA**2,
+        arm_torque=(LINK_RESIDUAL_SIGMA if calibrating else ARM_TORQUE_SIGMA) ** 2,
         p0_arm=P0_ARM_SIGMA**2,
         p0_rate=P0_RATE_SIGMA**2,
         p0_bias=P0_BIAS_SIGMA**2,

@@ -13,13 +13,21 @@ without the log-determinant term, which changes by less than 0.1 % of it over th
 interest) plus a weak prior. Gauss-Newton steps on ``log theta`` do the outer fit; the filter
 passes are compiled and run in parallel threads, for the Jacobian and for two step lengths.
 
-:func:`ekf_fit` is the calibrating filter on the fitted model (causal given the fit: fit once
-on a record, then pass ``model=fit.model`` to :func:`~flexarm.estimators.kalman.ekf_cal` inside
-a controller); :func:`rts_fit` is its smoother, whose covariance adds the fit's uncertainty.
+The fit's filter allows for a model error by a link torque of 1 N m (:func:`fit_noise`); on the
+fitted model the link torque's intensity is then estimated from the record by maximum likelihood
+(:func:`link_torque`), no lower than what a right model leaves out
+(:data:`~flexarm.estimators.kalman.LINK_RESIDUAL_SIGMA`), so that the filters on the fitted model
+trust it as far as the record says it fits.
+
+:func:`ekf_fit` is the calibrating filter on the fitted model with that link torque (causal given
+the fit: fit once on a record, then pass ``model=fit.model`` and the noise with ``arm_torque =
+fit.link_torque**2`` to :func:`~flexarm.estimators.kalman.ekf_cal` inside a controller);
+:func:`rts_fit` is its smoother, whose covariance adds the fit's uncertainty.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -27,14 +35,17 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from .. import kinematics
 from ..errors import EstimatorError, ParameterError
 from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
-from .kalman import CALIBRATING, EkfNoise, ekf_noise, run_filter, tcp_covariance
+from .kalman import (ARM_TORQUE_SIGMA, CALIBRATING, LINK_RESIDUAL_SIGMA, EkfNoise, ekf_noise, run_filter,
+                     tcp_covariance)
 
-__all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "EXTENSIONS", "GROUPS", "ModelFit", "ScoreTest", "fit_model", "score_test", "scaled_model", "ekf_fit", "rts_fit"]
+__all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "EXTENSIONS", "GROUPS", "ModelFit", "ScoreTest", "fit_model",
+           "fit_noise", "link_torque", "intensity_ml", "score_test", "scaled_model", "ekf_fit", "rts_fit"]
 
 #: The groups of model parameters the learner scales, one factor per joint (link masses: per
 #: link), and the :class:`~flexarm.parameters.RobotParameters` fields each factor multiplies.
@@ -84,6 +95,18 @@ MAX_ITERATIONS = 50
 SCORE_BLOCK = 0.1
 #: The whitened innovation vector of a diverged filter run: large, so the step is refused.
 _DIVERGED = 1e3
+#: The link torque's intensity after the fit is bracketed on the grid ``LINK_RESIDUAL_SIGMA *
+#: INTENSITY_RATIO^j`` [N m] (:func:`intensity_ml`), two passes at a time on two cores: on
+#: sim1, sim2 and most misfit records its likelihood is lowest at the grid's first point (flat
+#: there: it changes by less than 0.3 over the first factor 2), so three passes decide.
+INTENSITY_RATIO = 2.0
+#: Inside the bracket, the minimum in ``log sigma`` to this tolerance (scipy's bounded Brent
+#: search): 1 % of sigma, below the likelihood's own resolution on the records (a standard error
+#: of ~0.4 in ``log sigma`` where the minimum is inside, sim1+d20m10 B).
+INTENSITY_XATOL = 0.01
+#: The search's upper bound [N m]: ten times the allowance the fit itself runs with
+#: (:data:`~flexarm.estimators.kalman.ARM_TORQUE_SIGMA`).
+LINK_TORQUE_MAX = 10.0 * ARM_TORQUE_SIGMA
 
 
 @dataclass(frozen=True)
@@ -105,7 +128,11 @@ class ModelFit:
     mean_white2 : float
         Mean square of the filter's whitened innovations at the fit (1 where its model is right).
     evaluations : int
-        Filter passes run.
+        Filter passes run (the fit's; the link torque's search runs more).
+    link_torque : float
+        The link torque's intensity at the fitted model by maximum likelihood (:func:`link_torque`):
+        the standard deviation per joint [N m, arm side] of what the fitted model leaves out,
+        which the filters on it (:func:`ekf_fit`, :func:`rts_fit`) take as their ``arm_torque``.
     extension_gains : tuple of float
         Per stage of extensions, the score test's statistic (:attr:`ScoreTest.robust`: the
         stage's score against its measured spread); its factors were fitted if it exceeded
@@ -122,6 +149,7 @@ class ModelFit:
     model: RobotParameters
     mean_white2: float
     evaluations: int
+    link_torque: float
     extension_gains: tuple[float, ...] = ()
     extension_predictions: tuple[float, ...] = ()
 
@@ -188,7 +216,8 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     inp : EstimatorInput
         The record.
     noise : EkfNoise, optional
-        The calibrating filter's settings (default :func:`ekf_noise` ``calibrating=True``).
+        The fit's filter settings (default :func:`fit_noise`); the link torque's intensity
+        is then estimated at the fitted model (:func:`link_torque`, :attr:`ModelFit.link_torque`).
     parameters : sequence of str
         Groups of :data:`GROUPS`, one factor per joint each, always fitted.
     extensions : sequence of sequences of str
@@ -205,7 +234,7 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     stages = [_factor_names(tuple(stage)) for stage in extensions]
     names = _factor_names(tuple(parameters) + tuple(g for stage in extensions for g in stage))
     active = list(names[: 2 * len(tuple(parameters))])  # the factors of the current problem, in order
-    nz = noise if noise is not None else ekf_noise(inp, calibrating=True)
+    nz = noise if noise is not None else fit_noise(inp)
     n_white = 4 * inp.n
     block = max(1, round(SCORE_BLOCK / inp.ts))
     count = [0]
@@ -251,12 +280,82 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
                 sol = solve(wide, r, J)
             else:
                 del active[fitted:]
-    names = tuple(active)
+        sigma = link_torque(inp, scaled_model(inp.model, active, np.exp(sol.x)), nz, map_=pool.map)
+        names, scale = tuple(active), np.exp(sol.x)
+        model = scaled_model(inp.model, names, scale)
     white2 = float(np.mean(sol.fun[:n_white] ** 2))
     log_cov = _sandwich(sol.jac, sol.fun, n_white, block)
-    scale = np.exp(sol.x)
-    return ModelFit(names, scale, log_cov, scaled_model(inp.model, names, scale), white2, count[0],
+    return ModelFit(names, scale, log_cov, model, white2, count[0], sigma,
                     tuple(g.robust for g in gains), tuple(g.white for g in gains))
+
+
+def fit_noise(inp: EstimatorInput) -> EkfNoise:
+    """The settings of the fit's filter: the calibrating filter's (:func:`ekf_noise`
+    ``calibrating=True``) with the link torque of a model that may be wrong,
+    :data:`~flexarm.estimators.kalman.ARM_TORQUE_SIGMA` (1 N m), instead of what a right model
+    leaves out (:data:`~flexarm.estimators.kalman.LINK_RESIDUAL_SIGMA`): the fit starts on the
+    controller's model (sim2's 20 % too stiff), and the allowance keeps its filter from trusting
+    that model while the factors are still far off."""
+    return dataclasses.replace(ekf_noise(inp, calibrating=True), arm_torque=ARM_TORQUE_SIGMA**2)
+
+
+def link_torque(inp: EstimatorInput, model: RobotParameters, noise: EkfNoise, *,
+                map_: Callable = map) -> float:
+    """The intensity of the unmodelled link torque on ``model`` by maximum likelihood [N m].
+
+    The standard deviation ``sigma`` per joint of the calibrating filter's ``arm_torque`` (the
+    rest of ``noise`` kept) that minimises the negative log-likelihood of the record, ``sum_k
+    log det S_k + nu_k^T S_k^-1 nu_k`` over the filter's innovations (:attr:`FilterResult.nll`),
+    in ``[LINK_RESIDUAL_SIGMA, LINK_TORQUE_MAX]`` (:func:`intensity_ml`): no lower than what the
+    model leaves out where it is right, and as large as a misfit of the model asks. A pass that
+    diverges counts as infinitely unlikely. ``map_`` runs the passes (a thread pool's ``map``:
+    in parallel).
+    """
+    def nll(sigma: float) -> float:
+        try:
+            return run_filter(inp, CALIBRATING, dataclasses.replace(noise, arm_torque=sigma * sigma),
+                              model=model, name="fit").nll
+        except EstimatorError:
+            return math.inf
+
+    return intensity_ml(nll, LINK_RESIDUAL_SIGMA, LINK_TORQUE_MAX, map_=map_)
+
+
+def intensity_ml(nll: Callable[[float], float], low: float, high: float, *, ratio: float = INTENSITY_RATIO,
+                 map_: Callable = map) -> float:
+    """The minimum of ``nll(sigma)`` over ``[low, high]`` for a function unimodal in ``log sigma``.
+
+    ``nll`` is evaluated on the grid ``low * ratio^j`` (its last point ``high``) in ascending order,
+    :func:`_workers` points at a time through ``map_``, until it rises; at its first local
+    minimum ``j``, the minimum between the neighbours ``j - 1`` and ``j + 1`` is found by scipy's
+    bounded Brent search in ``log sigma`` (to :data:`INTENSITY_XATOL`). At the grid's ends the
+    end itself (a minimum at the bound). The result depends only on the values, not on how many
+    points ran at a time.
+
+    Parameters
+    ----------
+    nll : callable
+        Negative log-likelihood of the intensity ``sigma`` (inf where it cannot be evaluated).
+    low, high : float
+        The bounds, ``0 < low <= high`` (the unit of ``sigma``).
+    ratio : float
+        The grid's ratio, > 1.
+    map_ : callable
+        ``map`` or a pool's ``map``: how the points of a batch are evaluated.
+    """
+    grid = np.minimum(low * ratio ** np.arange(math.ceil(math.log(high / low) / math.log(ratio) - 1e-9) + 1), high)
+    values: list[float] = []
+    j = None
+    while j is None and len(values) < grid.size:
+        values += [float(v) for v in map_(nll, grid[len(values) : len(values) + _workers()])]
+        j = next((i for i in range(len(values) - 1) if values[i + 1] > values[i]), None)
+    if j is None:
+        j = grid.size - 1
+    if j == 0 or j == grid.size - 1:
+        return float(grid[j])
+    inner = minimize_scalar(lambda u: nll(math.exp(u)), bounds=(math.log(grid[j - 1]), math.log(grid[j + 1])),
+                            method="bounded", options={"xatol": INTENSITY_XATOL})
+    return float(math.exp(inner.x)) if inner.fun < values[j] else float(grid[j])
 
 
 @dataclass(frozen=True)
@@ -408,7 +507,9 @@ def score_test(J: np.ndarray, r: np.ndarray, k: int, n_white: int, block: int) -
 def ekf_fit(inp: EstimatorInput, noise: EkfNoise | None = None) -> Estimate:
     """The calibrating filter on the fitted model (:func:`fit_model`): causal given the fit.
 
-    The covariance is the filter's, plus the fit's uncertainty (as :func:`rts_fit`).
+    ``noise``: the fit's filter settings (default :func:`fit_noise`); the filter on the fitted
+    model takes them with the link torque the fit estimated (:attr:`ModelFit.link_torque`). The
+    covariance is the filter's, plus the fit's uncertainty (as :func:`rts_fit`).
 
     Raises
     ------
@@ -452,7 +553,7 @@ def _fit_once(inp: EstimatorInput, noise: EkfNoise | None) -> ModelFit:
 
 def _fitted(inp: EstimatorInput, noise: EkfNoise | None, *, smooth: bool, name: str) -> Estimate:
     fit = _fit_once(inp, noise)
-    nz = noise if noise is not None else ekf_noise(inp, calibrating=True)
+    nz = dataclasses.replace(noise if noise is not None else fit_noise(inp), arm_torque=fit.link_torque**2)
     log_theta = np.log(fit.scale)
     points = [log_theta] + [log_theta + LOG_STEP * e for e in np.eye(log_theta.size)]
 
