@@ -282,8 +282,8 @@ def test_calibrating_filter_learns_the_resolver_ripple(sim1_a):
 
 def test_rts_cal_on_sim1_against_the_strongest_baseline(sim1_a):
     """The issue's target on sim1: the best estimator within 0.15 of the honest motor-deflection
-    (measured on A: 0.81 against 7.63 um, 0.106), the causal filter between (2.0 um), and an
-    honest covariance: mean NEES 1-4 (measured 1.5 and 1.5)."""
+    (measured on A: 0.29 against 7.63 um, 0.038), the causal filter between (1.6 um), and an
+    honest covariance: mean NEES 1-4 (measured 2.1 and 2.7)."""
     _, ds, inp = sim1_a
     from flexarm.estimators import motor_deflection
 

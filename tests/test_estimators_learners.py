@@ -125,9 +125,9 @@ def test_gauss_newton_solves_a_nonlinear_least_squares_problem():
 
 
 def test_rts_fit_reaches_micrometres_on_sim2(sim2_d, monkeypatch):
-    """The issue's target on sim2 is 0.02 mm on every path; the learner is at ~1 um (measured
-    0.49 um on D, where every method on the given model is ~0.5 mm off), with a covariance that
-    adds the fit's uncertainty to the smoother's (mean NEES measured 0.5: a little pessimistic)."""
+    """The issue's target on sim2 is 0.02 mm on every path; the learner is at ~0.3 um (measured
+    0.31 um on D, where every method on the given model is ~0.5 mm off), with a covariance that
+    adds the fit's uncertainty to the smoother's (mean NEES measured 1.17, the causal 1.07)."""
     _, ds, inp = sim2_d
     calls = []
     fit_model = learners.fit_model
