@@ -35,7 +35,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from .. import kinematics
 from ..errors import EstimatorError, ParameterError
@@ -100,10 +99,12 @@ _DIVERGED = 1e3
 #: sim1, sim2 and most misfit records its likelihood is lowest at the grid's first point (flat
 #: there: it changes by less than 0.3 over the first factor 2), so three passes decide.
 INTENSITY_RATIO = 2.0
-#: Inside the bracket, the minimum in ``log sigma`` to this tolerance (scipy's bounded Brent
-#: search): 1 % of sigma, below the likelihood's own resolution on the records (a standard error
-#: of ~0.4 in ``log sigma`` where the minimum is inside, sim1+d20m10 B).
-INTENSITY_XATOL = 0.01
+#: Inside the bracket, the parabola's vertex is refined by a second parabola through three points
+#: this fraction of a grid step apart around it, evaluated together (on two cores two rounds,
+#: where scipy's bounded Brent search took 6-8 passes one after the other: sim2 A seed 2, 2.1 s
+#: for the search); exact up to the likelihood's cubic term in ``log sigma``: within 0.12 of a
+#: standard error of the exact minimum on the linear Gaussian records of the tests.
+REFINE_SPACING = 0.25
 #: The search's upper bound [N m]: ten times the allowance the fit itself runs with
 #: (:data:`~flexarm.estimators.kalman.ARM_TORQUE_SIGMA`).
 LINK_TORQUE_MAX = 10.0 * ARM_TORQUE_SIGMA
@@ -327,10 +328,11 @@ def intensity_ml(nll: Callable[[float], float], low: float, high: float, *, rati
 
     ``nll`` is evaluated on the grid ``low * ratio^j`` (its last point ``high``) in ascending order,
     :func:`_workers` points at a time through ``map_``, until it rises; at its first local
-    minimum ``j``, the minimum between the neighbours ``j - 1`` and ``j + 1`` is found by scipy's
-    bounded Brent search in ``log sigma`` (to :data:`INTENSITY_XATOL`). At the grid's ends the
-    end itself (a minimum at the bound). The result depends only on the values, not on how many
-    points ran at a time.
+    minimum ``j`` the vertex, in ``log sigma``, of the parabola through ``j`` and its neighbours
+    is refined by the vertex of a second parabola through three points :data:`REFINE_SPACING`
+    of a grid step apart around it (evaluated together; the lowest of them where the three are
+    not convex). At the grid's ends the end itself (a minimum at the bound). The result depends
+    only on the values, not on how many points ran at a time.
 
     Parameters
     ----------
@@ -353,9 +355,24 @@ def intensity_ml(nll: Callable[[float], float], low: float, high: float, *, rati
         j = grid.size - 1
     if j == 0 or j == grid.size - 1:
         return float(grid[j])
-    inner = minimize_scalar(lambda u: nll(math.exp(u)), bounds=(math.log(grid[j - 1]), math.log(grid[j + 1])),
-                            method="bounded", options={"xatol": INTENSITY_XATOL})
-    return float(math.exp(inner.x)) if inner.fun < values[j] else float(grid[j])
+    step = math.log(ratio)
+    u = math.log(grid[j]) + step * _vertex(*values[j - 1 : j + 2])
+    spacing = REFINE_SPACING * step
+    points = u + spacing * np.array([-1.0, 0.0, 1.0])
+    trial = [float(v) for v in map_(nll, np.exp(points))]
+    return float(math.exp(u + spacing * _vertex(*trial))) if _convex(*trial) else float(np.exp(points[np.argmin(trial)]))
+
+
+def _convex(f0: float, f1: float, f2: float) -> bool:
+    return all(map(math.isfinite, (f0, f1, f2))) and f0 - 2.0 * f1 + f2 > 0.0
+
+
+def _vertex(f0: float, f1: float, f2: float) -> float:
+    """The vertex of the parabola through ``(-1, f0), (0, f1), (1, f2)``, within [-1, 1] (0 where
+    the three are not convex)."""
+    if not _convex(f0, f1, f2):
+        return 0.0
+    return min(1.0, max(-1.0, (f0 - f2) / (2.0 * (f0 - 2.0 * f1 + f2))))
 
 
 @dataclass(frozen=True)
