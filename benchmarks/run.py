@@ -21,7 +21,6 @@ One function per section; each returns its Markdown lines and adds its README li
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
