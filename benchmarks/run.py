@@ -861,14 +861,12 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
     say()
     if nees_missed:
         say(f"Where the sim1 NEES of {', '.join(f'`{n}`' for n in nees_missed)} is outside [1, 4] on a path: "
-            "the covariance is pessimistic where the NEES is below 1, most where the motors rest (path D: 45 % "
-            "of its samples). Measured on seeds 0-9 (docs/estimators.md, the filters' model): the torque ripple "
-            "modelled as it averages over a sample at the motor speed (the disturbance's walk following the "
-            "sample average's change, zero at rest, no white torque) lifts B and C into [1, 4] but leaves D at "
-            "0.84 (`ekf-cal`) and 0.97 (`rts-cal`), costs `rts-cal` 21 % of its accuracy on A and makes the "
-            "learners' score test fit damping and masses on sim1 B (`rts-fit` 7.9 um); not adopted. At rest the "
-            "pessimism comes from the noises kept for robustness (the link torque, the offset's walk), not from "
-            "the ripple. The learners add the fit's uncertainty to this covariance.")
+            "the covariance is pessimistic where the NEES is below 1. The calibrating filters' link torque is "
+            "what their model leaves out on sim1 (0.005 N m, measured from the true states; docs/estimators.md, "
+            "the filters' model), the learners' is estimated by maximum likelihood on the fitted model, and the "
+            "learners add the fit's uncertainty, the sandwich covariance of the scale factors, which on sim1 is "
+            "wider than the fits' errors (the stiffness errors at an RMS of 0.35 of their standard deviation, "
+            "seeds 0-1, paths B and C).")
         say()
     oof_summary = {(r["scenario"], r["path"], r["estimator"]): r for r in aggregate(oof)}
     say("### Model errors outside the family the learners always fit (sim1's sensors, the controller's model wrong)")
