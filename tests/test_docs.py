@@ -204,7 +204,8 @@ def readme_block() -> str:
     return text[begin.end():end]
 
 
-NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?![\w.]*\w)")
+#: A figure: a number not inside a word or a version, a ratio's trailing "x" allowed ("1.56x faster").
+NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?=x\b|(?![\w.]*\w))")
 
 
 def test_readme_figures_come_from_the_benchmark_results():
