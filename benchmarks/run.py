@@ -861,12 +861,8 @@ def section_estimators(quick: bool, readme: list[str]) -> list[str]:
     say()
     if nees_missed:
         say(f"Where the sim1 NEES of {', '.join(f'`{n}`' for n in nees_missed)} is outside [1, 4] on a path: "
-            "the covariance is pessimistic where the NEES is below 1. The calibrating filters' link torque is "
-            "what their model leaves out on sim1 (0.005 N m, measured from the true states; docs/estimators.md, "
-            "the filters' model), the learners' is estimated by maximum likelihood on the fitted model, and the "
-            "learners add the fit's uncertainty, the sandwich covariance of the scale factors, which on sim1 is "
-            "wider than the fits' errors (the stiffness errors at an RMS of 0.35 of their standard deviation, "
-            "seeds 0-1, paths B and C).")
+            "below 1 the covariance is pessimistic, above 4 overconfident; docs/estimators.md (the filters' "
+            "model, the learners' covariance) says what each covariance is made of.")
         say()
     oof_summary = {(r["scenario"], r["path"], r["estimator"]): r for r in aggregate(oof)}
     say("### Model errors outside the family the learners always fit (sim1's sensors, the controller's model wrong)")

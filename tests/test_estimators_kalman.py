@@ -184,6 +184,56 @@ def test_innovations_are_white_where_the_model_is_exact():
     assert np.all(np.mean(default[:, :2] ** 2, axis=0) < 0.95)
 
 
+def short_record(inp, n: int):
+    """The first ``n`` samples of a record, as an estimator input."""
+    fields = {f.name: getattr(inp, f.name) for f in dataclasses.fields(inp)}
+    return type(inp)(**{k: v[:n] if isinstance(v, np.ndarray) and v.shape[:1] == (inp.n,) else v
+                        for k, v in fields.items()})
+
+
+def test_score_covariance_is_the_measurement_noise_through_the_filter(sim1_a):
+    """The score's covariance the filter propagates (``score_jacobian``) against the same by
+    finite differences: every measurement of a 100-sample record moved in turn (central, 1e-3
+    of its noise), the Jacobian ``L`` of the whitened innovations in the measurements, and
+    ``J^T L R L^T J`` for a random ``J`` (measured: within 0.3 %; the difference is the
+    filter's dependence of its gains on the state, second order)."""
+    _, _, inp = sim1_a
+    short = short_record(inp, 100)
+    nz = kalman.ekf_noise(short, calibrating=True)
+    J = np.random.default_rng(5).standard_normal((short.n, 4, 3))
+    cov = kalman.run_filter(short, kalman.CALIBRATING, nz, score_jacobian=J).score_cov
+    r = np.array([nz.r_qm, nz.r_qm, nz.r_acc, nz.r_acc])
+    L = np.empty((4 * short.n, 4 * short.n))
+    for k in range(short.n):
+        for m in range(4):
+            white = []
+            for step in (1e-3, -1e-3):
+                qm, acc = short.qm_meas.copy(), short.acc_meas.copy()
+                (qm if m < 2 else acc)[k, m % 2] += step * math.sqrt(r[m])
+                moved = dataclasses.replace(short, qm_meas=qm, acc_meas=acc)
+                white.append(kalman.run_filter(moved, kalman.CALIBRATING, nz).white.ravel())
+            L[:, 4 * k + m] = (white[0] - white[1]) / (2e-3 * math.sqrt(r[m]))
+    Jf = J.reshape(-1, 3)
+    reference = Jf.T @ (L * np.tile(r, short.n)) @ L.T @ Jf
+    np.testing.assert_allclose(cov, reference, atol=0.01 * np.abs(reference).max())
+
+
+def test_score_covariance_is_the_information_where_the_filter_is_exact():
+    """Where the filter's noise model is the record's (ideal with noise only, the filter told
+    the measurement variances and next to no process noise) its whitened innovations are white
+    of unit variance, so the score's covariance is ``J^T J`` for any ``J`` (the information
+    equality; measured within 0.2 %; with the default settings, whose torque noise ideal lacks, 5.6 % off)."""
+    _, _, inp = record("ideal", noise=flexarm.effects.MeasurementNoise())
+    told = dataclasses.replace(kalman.ekf_noise(inp), r_qm=inp.noise.sigma_qm**2, torque_const=1e-10,
+                               torque_rel=0.0, arm_torque=1e-6)
+    J = np.random.default_rng(6).standard_normal((inp.n, 4, 3))
+    cov = kalman.run_filter(inp, kalman.PLAIN, told, score_jacobian=J).score_cov
+    information = J.reshape(-1, 3).T @ J.reshape(-1, 3)
+    np.testing.assert_allclose(cov, information, atol=0.01 * np.abs(information).max())
+    with pytest.raises(EstimatorError, match=r"score_jacobian must have shape \(3301, 4, p\)"):
+        kalman.run_filter(inp, kalman.PLAIN, told, score_jacobian=J[1:])
+
+
 def test_ekf_converges_to_the_truth_on_ideal_with_noise():
     """Started 1e-4 rad off on both arm angles (~0.2 mm at the tcp), the filter converges.
 

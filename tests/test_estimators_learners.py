@@ -72,6 +72,12 @@ def test_fit_learns_sim2s_stiffness_and_friction(sim2_d, sim2_d_fit):
     np.testing.assert_allclose(fit.scale[:2], truth[:2], rtol=5e-4)
     np.testing.assert_allclose(fit.scale[2:], truth[2:], rtol=1e-2)
     assert np.all(np.abs(np.log(fit.scale / truth)) < 3 * fit.sigma), (fit.scale, fit.sigma)
+    # no extension fitted: the learners' tcp covariance takes the sensor noise's spread of the
+    # fit, which holds the stiffness errors (z measured 0.7, -0.1) and not the friction's bias
+    # from the torque ripple the fit's model lacks (the sandwich's business)
+    assert not fit.extended
+    z = np.log(fit.scale / truth) / np.sqrt(np.diag(fit.log_cov_noise))
+    assert np.all(np.abs(z[:2]) < 3), z
     assert fit.mean_white2 < 1.3  # the innovations are consistent again (55 on the given model)
     # neither stage of the score test asks for more (measured 1.1 and 6.1 against 4 and 8 ln(4 n);
     # the white predictions 1.2 and 17.6, which the measured spread never exceeds)
@@ -161,7 +167,7 @@ def test_damping_and_mass_errors_are_learnt_where_the_record_shows_them():
     ~350 um, with an honest covariance (mean NEES measured 0.65)."""
     _, ds, inp = record("sim1", "D", model_error=flexarm.effects.ModelError(d=0.2, m=0.1))
     fit = learners.fit_model(inp)
-    assert fit.names == ("k_1", "k_2", "f_1", "f_2", "d_1", "d_2", "m_1", "m_2")
+    assert fit.names == ("k_1", "k_2", "f_1", "f_2", "d_1", "d_2", "m_1", "m_2") and fit.extended
     scale = dict(zip(fit.names, fit.scale))
     np.testing.assert_allclose([scale["k_1"], scale["k_2"]], 1.0, atol=3e-3)
     np.testing.assert_allclose([scale["d_1"], scale["d_2"]], 1 / 1.2, atol=0.03)

@@ -1241,7 +1241,8 @@ def _filter_resolver(x: np.ndarray, ir: int, p: np.ndarray, i: int) -> float:
 @njit(cache=True, nogil=True)
 def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.ndarray,
                 acc_meas: np.ndarray, tau_m: np.ndarray, x0: np.ndarray, p0: np.ndarray, ts: float,
-                n_sub: int, idm: int, ib: int, im: int, ir: int, store: bool):  # noqa: ANN201
+                n_sub: int, idm: int, ib: int, im: int, ir: int, store: bool,
+                jw: np.ndarray):  # noqa: ANN201
     """Extended Kalman filter over all samples.
 
     State: the robot ``x[0:8] = (q, q')``; the motor-torque disturbance ``x[idm:idm+2]`` (a
@@ -1257,6 +1258,17 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
     dynamics ``A`` (forward differences, at the prior: the same Jacobian gives the
     measurement's), ``Q = (Phi Qc Phi^T + Qc) ts / 2``; the other blocks constant.
 
+    With ``jw`` of shape (n, 4, p), p > 0 (the sensitivities of the whitened innovations to p
+    parameters, as a fit's Jacobian), the pass also returns the covariance of the score
+    ``sum_k,m jw[k, m] white[k, m]`` that the measurement noise alone gives it (the noise the
+    filter assumes, ``R``, drawn afresh; no process noise), to first order about this pass:
+    the filter's error ``e`` (a change of the measurements moves the state estimate) and the
+    score ``s`` are a linear system driven by the noise, whose joint covariance ``C`` is
+    propagated with the filter's own gains and transitions (from ``C = 0``): at each scalar
+    update ``m`` with row ``h``, gain ``g = P h / S`` and ``u = (g, jw[k, m] / sqrt(S))``,
+    ``C <- C - u a^T - a u^T + (h^T a_e + r_m) u u^T`` with ``a = C (h, 0)``; at each
+    prediction ``e <- Phi e`` on the dynamic block.
+
     Returns
     -------
     xs, xps : ndarray, shape (n, nx)
@@ -1271,6 +1283,8 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
         Sum of the logarithms of the innovation variances.
     k_fail : int
         The sample at which the filter failed (non-finite state, a non-positive variance), or n.
+    score_cov : ndarray, shape (p, p)
+        The score's covariance under the measurement noise (zeros where p = 0 or it failed).
     """
     r_qm, r_acc = settings[EKF_R_QM], settings[EKF_R_ACC]
     q_tc, q_tr, q_arm, g = settings[EKF_Q_TORQUE], settings[EKF_Q_TORQUE_REL], settings[EKF_Q_ARM], settings[EKF_G]
@@ -1324,6 +1338,13 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
         steps[j] = FD_ANGLE if j < 4 else (FD_RATE if j < 8 else FD_TORQUE)
     a_arm, b_arm, c_arm = p[ARM, 0], p[ARM, 1], p[ARM + 1, 0]
     jm_eta = (settings[EKF_JM_ETA1], settings[EKF_JM_ETA2])
+    npar = jw.shape[2]
+    na = nx + npar
+    score_cov = np.zeros((npar, npar))
+    C = np.zeros((na, na))  # joint covariance of the filter's error and the score (npar > 0)
+    CT = np.empty((nd, na))
+    ua = np.empty(na)
+    aa = np.empty(na)
     for k in range(n):
         tau[0], tau[1] = tau_m[k, 0], tau_m[k, 1]
         # -- Jacobian of the dynamics at the prior --
@@ -1389,9 +1410,11 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
             for j in range(nx):
                 sv += H[m, j] * ph[j]
             if not sv > 0.0:
-                return xs, xps, Ps, Pps, Phis, white, logdet, k
+                return xs, xps, Ps, Pps, Phis, white, logdet, k, score_cov
             white[k, m] = nu / math.sqrt(sv)
             logdet += math.log(sv)
+            if npar > 0:
+                _score_update(C, H[m], ph, sv, rr[m], jw[k, m], nx, ua, aa)
             for i in range(nx):
                 ki = ph[i] / sv
                 dx[i] += ki * nu
@@ -1401,7 +1424,7 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
         for i in range(nx):
             x[i] += dx[i]
             if not (math.isfinite(x[i]) and P[i, i] > 0.0):
-                return xs, xps, Ps, Pps, Phis, white, logdet, k
+                return xs, xps, Ps, Pps, Phis, white, logdet, k, score_cov
         xs[k] = x
         if store:
             Ps[k] = P
@@ -1453,11 +1476,47 @@ def filter_pass(p: np.ndarray, e: np.ndarray, settings: np.ndarray, qm_meas: np.
             u[0] += x[idm]
             u[1] += x[idm + 1]
         rk4_interval(x, u, 0.0, ts, n_sub, p, e)
+        if npar > 0:  # the error's transition e <- Phi e on the dynamic block: C <- T C T^T
+            _matmul(Phi, C[:nd, :], CT)  # rows
+            _matmul(CT[:, :nd], Phi.T, C[:nd, :nd])  # columns of the dynamic block
+            C[:nd, nd:] = CT[:, nd:]
+            C[nd:, :nd] = CT[:, nd:].T  # the rest by symmetry
         xps[k + 1] = x
         if store:
             Phis[k] = Phi
             Pps[k + 1] = P
-    return xs, xps, Ps, Pps, Phis, white, logdet, n
+    score_cov[:, :] = C[nx:, nx:]
+    return xs, xps, Ps, Pps, Phis, white, logdet, n, score_cov
+
+
+@njit(cache=True)
+def _score_update(C: np.ndarray, h: np.ndarray, ph: np.ndarray, sv: float, r: float, jrow: np.ndarray,
+                  nx: int, u: np.ndarray, a: np.ndarray) -> None:
+    """One scalar update of :func:`filter_pass`'s joint covariance ``C`` (na x na) of the filter's
+    error ``e`` (the first ``nx``) and the score (the rest), for the measurement row ``h`` (nx,),
+    ``ph = P h`` and innovation variance ``sv`` of the filter, noise variance ``r`` and the
+    score's sensitivities ``jrow`` (na - nx,) to this whitened innovation: ``y <- y + u (dz -
+    h^T e)`` with ``u = (ph / sv, jrow / sqrt(sv))`` and ``dz`` of variance ``r``. ``u``, ``a``:
+    work arrays (na,)."""
+    na = C.shape[0]
+    w = 1.0 / math.sqrt(sv)
+    for i in range(nx):
+        u[i] = ph[i] / sv
+    for i in range(nx, na):
+        u[i] = jrow[i - nx] * w
+    for i in range(na):
+        s_ = 0.0
+        for j in range(nx):
+            s_ += C[i, j] * h[j]
+        a[i] = s_
+    c = r
+    for j in range(nx):
+        c += h[j] * a[j]
+    for i in range(na):
+        for j in range(i + 1):
+            v = C[i, j] - u[i] * a[j] - a[i] * u[j] + c * u[i] * u[j]
+            C[i, j] = v
+            C[j, i] = v
 
 
 @njit(cache=True)

@@ -300,6 +300,9 @@ class FilterResult:
     logdet : float
         Sum of the logarithms of the innovation variances: ``(sum(white**2) + logdet) / 2`` is
         the negative log-likelihood of the data, up to a constant.
+    score_cov : ndarray, shape (p, p), or None
+        With ``score_jacobian`` (:func:`run_filter`): the covariance of the score
+        ``sum J^T white`` under fresh measurement noise of the filter's ``R`` (first order).
     """
 
     layout: Layout
@@ -307,6 +310,7 @@ class FilterResult:
     P: np.ndarray | None
     white: np.ndarray
     logdet: float
+    score_cov: np.ndarray | None = None
 
     @property
     def nll(self) -> float:
@@ -316,7 +320,8 @@ class FilterResult:
 
 def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | None = None, *,
                model: RobotParameters | None = None, x0: np.ndarray | None = None,
-               covariance: bool = False, smooth: bool = False, name: str = "ekf") -> FilterResult:
+               covariance: bool = False, smooth: bool = False, score_jacobian: np.ndarray | None = None,
+               name: str = "ekf") -> FilterResult:
     """Run the compiled extended Kalman filter (and, with ``smooth``, the RTS smoother) on a record.
 
     Parameters
@@ -338,6 +343,11 @@ def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | No
     smooth : bool
         Return the fixed-interval smoothed states and covariances (the whole record is used for
         every sample; memory twice that of ``covariance``).
+    score_jacobian : ndarray, shape (n, 4, p), optional
+        The sensitivities of :attr:`FilterResult.white` to p parameters (a fit's Jacobian):
+        the pass then also propagates what the measurement noise does to the score ``sum J^T
+        white`` and returns its covariance (:attr:`FilterResult.score_cov`; the noise the
+        filter assumes, drawn afresh, linearised about this pass: :func:`flexarm._kernel.filter_pass`).
     name : str
         The estimator's name, for messages.
 
@@ -379,10 +389,16 @@ def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | No
     settings[_kernel.EKF_Q_ARM], settings[_kernel.EKF_G] = nz.arm_torque, model.g
     settings[_kernel.EKF_JM_ETA1], settings[_kernel.EKF_JM_ETA2] = jm * eta
     settings[_kernel.EKF_Q_OFFSET], settings[_kernel.EKF_Q_DISTURBANCE] = nz.bias_rw, nz.disturbance_rw
-    xs, xps, Ps, Pps, Phis, white, logdet, k_fail = _kernel.filter_pass(
+    if score_jacobian is None:
+        jw = np.zeros((inp.n, 4, 0))
+    else:
+        jw = np.ascontiguousarray(score_jacobian, dtype=float)
+        if jw.ndim != 3 or jw.shape[:2] != (inp.n, 4):
+            raise EstimatorError(f"{name}: score_jacobian must have shape ({inp.n}, 4, p), got {jw.shape}")
+    xs, xps, Ps, Pps, Phis, white, logdet, k_fail, score_cov = _kernel.filter_pass(
         _kernel.pack_robot(model), np.zeros(_kernel.N_EFFECTS), settings, np.ascontiguousarray(inp.qm_meas),
         np.ascontiguousarray(inp.acc_meas), np.ascontiguousarray(inp.tau_m), x0, p0, inp.ts,
-        substeps(inp.ts, model), idm, ib, im, ir, covariance or smooth,
+        substeps(inp.ts, model), idm, ib, im, ir, covariance or smooth, jw,
     )
     if k_fail < inp.n:
         raise EstimatorError(
@@ -396,7 +412,8 @@ def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | No
                 f"{name}: the smoother failed at t = {k_fail * inp.ts:.4f} s (a prior covariance "
                 "that is not positive definite)"
             )
-    return FilterResult(layout, xs, Ps if covariance or smooth else None, white, float(logdet))
+    return FilterResult(layout, xs, Ps if covariance or smooth else None, white, float(logdet),
+                        None if score_jacobian is None else score_cov)
 
 
 def tcp_covariance(qa: np.ndarray, P_qa: np.ndarray, model: RobotParameters) -> np.ndarray:

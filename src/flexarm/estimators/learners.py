@@ -123,7 +123,19 @@ class ModelFit:
     log_cov : ndarray, shape (p, p)
         Covariance of ``log(scale)`` [-]: the sandwich ``A^-1 B A^-1`` with ``A`` the
         Gauss-Newton information (of the whitened innovations and the prior) and ``B`` the
-        measured spread of the score over blocks of :data:`SCORE_BLOCK` (:func:`fit_model`).
+        measured spread of the score over blocks of :data:`SCORE_BLOCK` (:func:`fit_model`):
+        robust to what the model family leaves out, and wider than the fit's spread where the
+        model is right (the blocks' scores carry a misfit common to every record, which
+        cancels over the record: docs/estimators.md).
+    log_cov_noise : ndarray, shape (p, p)
+        The fit's spread from the sensor noise alone: ``A^-1 N A^-1`` with ``N`` the covariance
+        of the score that fresh measurement noise (the filter's ``R``) gives it at the fit
+        (:func:`~flexarm.estimators.kalman.run_filter` ``score_jacobian``). Where the model
+        family is right this is the stiffness factors' spread; it leaves out a bias of what the
+        family cannot represent (on sim1 the friction factors, ~0.5 %, from the torque ripple).
+    extended : bool
+        Whether the score test fitted a stage of extensions (the record showed a misfit of
+        the always-fitted family).
     model : RobotParameters
         The controller's model with the factors applied.
     mean_white2 : float
@@ -147,6 +159,8 @@ class ModelFit:
     names: tuple[str, ...]
     scale: np.ndarray
     log_cov: np.ndarray
+    log_cov_noise: np.ndarray
+    extended: bool
     model: RobotParameters
     mean_white2: float
     evaluations: int
@@ -281,12 +295,16 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
                 sol = solve(wide, r, J)
             else:
                 del active[fitted:]
-        sigma = link_torque(inp, scaled_model(inp.model, active, np.exp(sol.x)), nz, map_=pool.map)
         names, scale = tuple(active), np.exp(sol.x)
         model = scaled_model(inp.model, names, scale)
+        jw = sol.jac[:n_white].reshape(inp.n, 4, len(names))
+        noise_pass = pool.submit(run_filter, inp, CALIBRATING, nz, model=model, score_jacobian=jw, name="fit")
+        sigma = link_torque(inp, model, nz, map_=pool.map)
+        score_noise = noise_pass.result().score_cov
     white2 = float(np.mean(sol.fun[:n_white] ** 2))
-    log_cov = _sandwich(sol.jac, sol.fun, n_white, block)
-    return ModelFit(names, scale, log_cov, model, white2, count[0], sigma,
+    A_inv = np.linalg.inv(sol.jac.T @ sol.jac)
+    return ModelFit(names, scale, _sandwich(sol.jac, sol.fun, n_white, block), _symmetric(A_inv @ score_noise @ A_inv),
+                    len(names) > 2 * len(tuple(parameters)), model, white2, count[0] + 1, sigma,
                     tuple(g.robust for g in gains), tuple(g.white for g in gains))
 
 
@@ -434,8 +452,11 @@ def _sandwich(J: np.ndarray, r: np.ndarray, n_white: int, block: int) -> np.ndar
     stiffness, and friction's correlated errors make it too narrow (docs/estimators.md).
     """
     A_inv = np.linalg.inv(J.T @ J)
-    cov = A_inv @ _block_spread(J, r, n_white, block) @ A_inv
-    return 0.5 * (cov + cov.T)
+    return _symmetric(A_inv @ _block_spread(J, r, n_white, block) @ A_inv)
+
+
+def _symmetric(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (a + a.T)
 
 
 def _block_spread(J: np.ndarray, r: np.ndarray, n_white: int, block: int) -> np.ndarray:
@@ -542,7 +563,9 @@ def rts_fit(inp: EstimatorInput, noise: EkfNoise | None = None) -> Estimate:
     The tcp covariance is the smoother's ``J P_qa J^T`` given the fitted model plus the fit's
     own uncertainty, ``G Cov(log theta) G^T`` with ``G`` the sensitivity of the smoothed tcp to
     the log factors (forward differences: one smoother pass per factor): the law of total
-    covariance, to first order.
+    covariance, to first order. ``Cov(log theta)`` is the sensor noise's spread of the fit
+    (:attr:`ModelFit.log_cov_noise`) where the score test fitted no extension, else the
+    sandwich (:attr:`ModelFit.log_cov`), which covers a misfit the fit leaves.
 
     Raises
     ------
@@ -568,6 +591,14 @@ def _fit_once(inp: EstimatorInput, noise: EkfNoise | None) -> ModelFit:
     return fit
 
 
+def _tcp_log_cov(fit: ModelFit) -> np.ndarray:
+    """The fit's covariance that the learners' tcp covariance adds: the noise-propagated one
+    where the record showed no misfit of the fitted family, else the sandwich (docs/estimators.md:
+    on sim1 the sandwich makes the tcp covariance pessimistic through the stiffness, while the
+    friction's bias, which only the sandwich covers, moves the tcp little)."""
+    return fit.log_cov if fit.extended else fit.log_cov_noise
+
+
 def _fitted(inp: EstimatorInput, noise: EkfNoise | None, *, smooth: bool, name: str) -> Estimate:
     fit = _fit_once(inp, noise)
     nz = dataclasses.replace(noise if noise is not None else fit_noise(inp), arm_torque=fit.link_torque**2)
@@ -585,6 +616,6 @@ def _fitted(inp: EstimatorInput, noise: EkfNoise | None, *, smooth: bool, name: 
     with ThreadPoolExecutor(_workers()) as pool:
         (P, qa, cov), *rest = pool.map(tcp, range(len(points)))
     G = np.stack([(Pi - P) / LOG_STEP for Pi, _, _ in rest], axis=-1)  # (n, 2, p)
-    cov = cov + G @ fit.log_cov @ np.swapaxes(G, -1, -2)
+    cov = cov + G @ _tcp_log_cov(fit) @ np.swapaxes(G, -1, -2)
     return Estimate(P=P, qa=qa, P_cov=0.5 * (cov + np.swapaxes(cov, -1, -2)))
 
