@@ -94,7 +94,25 @@ def test_link_torque_is_small_on_the_fitted_model_and_large_on_the_wrong_one(sim
     bound, 10 N m)."""
     _, _, inp = sim2_d
     assert sim2_d_fit.link_torque == kalman.LINK_RESIDUAL_SIGMA
+    assert sim2_d_fit.drift_walk == kalman.DRIFT_RW_SIGMA  # sim2's offset is constant
     assert learners.link_torque(inp, inp.model, learners.fit_noise(inp)) > 100 * kalman.LINK_RESIDUAL_SIGMA
+
+
+def test_a_drift_that_drifts_is_learnt_and_not_taken_for_a_link_torque():
+    """sim5 B: the accelerometer offset walks at 0.05 m/s^2/sqrt(s), faster than the calibrating
+    filters allow for (0.02). The walk's intensity by maximum likelihood finds it (measured
+    0.0493) and the link torque stays at its bound; with the walk left at 0.02 the link torque
+    takes the blame (measured 0.32 N m) and the smoother on the fitted model is 1.8 times
+    less accurate (0.48 against 0.27 um), where with the walk learnt it is within 1.1 times
+    rts-cal's (0.289 um, measured)."""
+    _, ds, inp = record("sim5", "B")
+    fit = learners.fit_model(inp)
+    assert 0.03 < fit.drift_walk < 0.08
+    assert fit.link_torque == kalman.LINK_RESIDUAL_SIGMA
+    truth = ds["P"].values
+    assert rmse_of(learners.rts_fit(inp), truth) < 1.2 * rmse_of(kalman.rts_cal(inp), truth)
+    blamed = learners.link_torque(inp, fit.model, learners.fit_noise(inp))
+    assert blamed > 10 * kalman.LINK_RESIDUAL_SIGMA
 
 
 def test_fit_is_the_same_whatever_the_threads(sim2_d, sim2_d_fit, monkeypatch):
@@ -105,7 +123,7 @@ def test_fit_is_the_same_whatever_the_threads(sim2_d, sim2_d_fit, monkeypatch):
     assert serial.names == sim2_d_fit.names and serial.evaluations == sim2_d_fit.evaluations
     np.testing.assert_array_equal(serial.scale, sim2_d_fit.scale)
     np.testing.assert_array_equal(serial.log_cov, sim2_d_fit.log_cov)
-    assert serial.link_torque == sim2_d_fit.link_torque
+    assert serial.link_torque == sim2_d_fit.link_torque and serial.drift_walk == sim2_d_fit.drift_walk
 
 
 def test_gauss_newton_solves_a_nonlinear_least_squares_problem():

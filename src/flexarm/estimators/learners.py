@@ -17,12 +17,14 @@ The fit's filter allows for a model error by a link torque of 1 N m (:func:`fit_
 fitted model the link torque's intensity is then estimated from the record by maximum likelihood
 (:func:`link_torque`), no lower than what a right model leaves out
 (:data:`~flexarm.estimators.kalman.LINK_RESIDUAL_SIGMA`), so that the filters on the fitted model
-trust it as far as the record says it fits.
+trust it as far as the record says it fits; and so is the accelerometer offset's random walk
+(:func:`drift_walk`), so that a drift that drifts is not taken for a link torque.
 
-:func:`ekf_fit` is the calibrating filter on the fitted model with that link torque (causal given
-the fit: fit once on a record, then pass ``model=fit.model`` and the noise with ``arm_torque =
-fit.link_torque**2`` to :func:`~flexarm.estimators.kalman.ekf_cal` inside a controller);
-:func:`rts_fit` is its smoother, whose covariance adds the fit's uncertainty.
+:func:`ekf_fit` is the calibrating filter on the fitted model with those intensities (causal
+given the fit: fit once on a record, then pass ``model=fit.model`` and
+``fit.filter_noise(ekf_noise(inp, calibrating=True))`` to
+:func:`~flexarm.estimators.kalman.ekf_cal` inside a controller); :func:`rts_fit` is its
+smoother, whose covariance adds the fit's uncertainty.
 """
 
 from __future__ import annotations
@@ -40,11 +42,11 @@ from .. import kinematics
 from ..errors import EstimatorError, ParameterError
 from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
-from .kalman import (ARM_TORQUE_SIGMA, CALIBRATING, LINK_RESIDUAL_SIGMA, EkfNoise, ekf_noise, run_filter,
-                     tcp_covariance)
+from .kalman import (ARM_TORQUE_SIGMA, CALIBRATING, DRIFT_RW_SIGMA, LINK_RESIDUAL_SIGMA, EkfNoise, ekf_noise,
+                     run_filter, tcp_covariance)
 
 __all__ = ["FIT_PARAMETERS", "EXTENSION", "SHAPE", "EXTENSIONS", "GROUPS", "ModelFit", "ScoreTest", "fit_model",
-           "fit_noise", "link_torque", "intensity_ml", "score_test", "scaled_model", "ekf_fit", "rts_fit"]
+           "fit_noise", "link_torque", "drift_walk", "intensity_ml", "score_test", "scaled_model", "ekf_fit", "rts_fit"]
 
 #: The groups of model parameters the learner scales, one factor per joint (link masses: per
 #: link), and the :class:`~flexarm.parameters.RobotParameters` fields each factor multiplies.
@@ -108,6 +110,10 @@ REFINE_SPACING = 0.25
 #: The search's upper bound [N m]: ten times the allowance the fit itself runs with
 #: (:data:`~flexarm.estimators.kalman.ARM_TORQUE_SIGMA`).
 LINK_TORQUE_MAX = 10.0 * ARM_TORQUE_SIGMA
+#: The upper bound of the accelerometer offset's random-walk intensity by maximum likelihood
+#: (:func:`drift_walk`) [m/s^2 / sqrt(s)]: ten times the calibrating filters' own
+#: (:data:`~flexarm.estimators.kalman.DRIFT_RW_SIGMA`), four times sim5's walk (0.05).
+DRIFT_WALK_MAX = 10.0 * DRIFT_RW_SIGMA
 
 
 @dataclass(frozen=True)
@@ -146,6 +152,11 @@ class ModelFit:
         The link torque's intensity at the fitted model by maximum likelihood (:func:`link_torque`):
         the standard deviation per joint [N m, arm side] of what the fitted model leaves out,
         which the filters on it (:func:`ekf_fit`, :func:`rts_fit`) take as their ``arm_torque``.
+    drift_walk : float
+        The accelerometer offset's random-walk intensity at the fitted model by maximum
+        likelihood (:func:`drift_walk`) [m/s^2 / sqrt(s)], which the filters on it take as
+        their ``bias_rw`` (a drift that drifts faster than the calibrating filters allow for,
+        sim5, would otherwise be taken for a link torque).
     extension_gains : tuple of float
         Per stage of extensions, the score test's statistic (:attr:`ScoreTest.robust`: the
         stage's score against its measured spread); its factors were fitted if it exceeded
@@ -165,8 +176,15 @@ class ModelFit:
     mean_white2: float
     evaluations: int
     link_torque: float
+    drift_walk: float
     extension_gains: tuple[float, ...] = ()
     extension_predictions: tuple[float, ...] = ()
+
+    def filter_noise(self, base: EkfNoise) -> EkfNoise:
+        """The settings of a filter on the fitted model: ``base`` (the fit's, :func:`fit_noise`,
+        or :func:`~flexarm.estimators.kalman.ekf_noise` ``calibrating=True`` of another run)
+        with the intensities the fit estimated (:attr:`link_torque`, :attr:`drift_walk`)."""
+        return dataclasses.replace(base, arm_torque=self.link_torque**2, bias_rw=self.drift_walk**2)
 
     @property
     def sigma(self) -> np.ndarray:
@@ -300,11 +318,14 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
         jw = sol.jac[:n_white].reshape(inp.n, 4, len(names))
         noise_pass = pool.submit(run_filter, inp, CALIBRATING, nz, model=model, score_jacobian=jw, name="fit")
         sigma = link_torque(inp, model, nz, map_=pool.map)
+        walk = drift_walk(inp, model, dataclasses.replace(nz, arm_torque=sigma**2), map_=pool.map)
+        if walk > DRIFT_RW_SIGMA:  # the offset's walk explains part of what the link torque took
+            sigma = link_torque(inp, model, dataclasses.replace(nz, bias_rw=walk**2), map_=pool.map)
         score_noise = noise_pass.result().score_cov
     white2 = float(np.mean(sol.fun[:n_white] ** 2))
     A_inv = np.linalg.inv(sol.jac.T @ sol.jac)
     return ModelFit(names, scale, _sandwich(sol.jac, sol.fun, n_white, block), _symmetric(A_inv @ score_noise @ A_inv),
-                    len(names) > 2 * len(tuple(parameters)), model, white2, count[0] + 1, sigma,
+                    len(names) > 2 * len(tuple(parameters)), model, white2, count[0] + 1, sigma, walk,
                     tuple(g.robust for g in gains), tuple(g.white for g in gains))
 
 
@@ -330,14 +351,35 @@ def link_torque(inp: EstimatorInput, model: RobotParameters, noise: EkfNoise, *,
     diverges counts as infinitely unlikely. ``map_`` runs the passes (a thread pool's ``map``:
     in parallel).
     """
+    return _noise_ml(inp, model, noise, "arm_torque", LINK_RESIDUAL_SIGMA, LINK_TORQUE_MAX, map_)
+
+
+def drift_walk(inp: EstimatorInput, model: RobotParameters, noise: EkfNoise, *,
+               map_: Callable = map) -> float:
+    """The intensity of the accelerometer offset's random walk on ``model`` by maximum likelihood
+    [m/s^2 / sqrt(s)].
+
+    As :func:`link_torque`, for the calibrating filter's ``bias_rw`` (the rest of ``noise``
+    kept), in ``[DRIFT_RW_SIGMA, DRIFT_WALK_MAX]``: no lower than the calibrating filters' own
+    allowance, as large as a drift that drifts asks (sim5's walk). :func:`fit_model` estimates
+    it after the link torque, and the link torque again where it rose off its bound.
+    """
+    return _noise_ml(inp, model, noise, "bias_rw", DRIFT_RW_SIGMA, DRIFT_WALK_MAX, map_)
+
+
+def _noise_ml(inp: EstimatorInput, model: RobotParameters, noise: EkfNoise, field: str, low: float,
+              high: float, map_: Callable) -> float:
+    """The standard deviation whose square as ``noise``'s ``field`` minimises the calibrating
+    filter's negative log-likelihood on ``model`` (:func:`intensity_ml`; a diverging pass counts
+    as infinitely unlikely)."""
     def nll(sigma: float) -> float:
         try:
-            return run_filter(inp, CALIBRATING, dataclasses.replace(noise, arm_torque=sigma * sigma),
+            return run_filter(inp, CALIBRATING, dataclasses.replace(noise, **{field: sigma * sigma}),
                               model=model, name="fit").nll
         except EstimatorError:
             return math.inf
 
-    return intensity_ml(nll, LINK_RESIDUAL_SIGMA, LINK_TORQUE_MAX, map_=map_)
+    return intensity_ml(nll, low, high, map_=map_)
 
 
 def intensity_ml(nll: Callable[[float], float], low: float, high: float, *, ratio: float = INTENSITY_RATIO,
@@ -601,7 +643,7 @@ def _tcp_log_cov(fit: ModelFit) -> np.ndarray:
 
 def _fitted(inp: EstimatorInput, noise: EkfNoise | None, *, smooth: bool, name: str) -> Estimate:
     fit = _fit_once(inp, noise)
-    nz = dataclasses.replace(noise if noise is not None else fit_noise(inp), arm_torque=fit.link_torque**2)
+    nz = fit.filter_noise(noise if noise is not None else fit_noise(inp))
     log_theta = np.log(fit.scale)
     points = [log_theta] + [log_theta + LOG_STEP * e for e in np.eye(log_theta.size)]
 
