@@ -271,6 +271,24 @@ def test_arm_angle_reference_is_continuous():
         assert steps.max() <= 1.01 * np.abs(s.qa[1]).max() * TS
 
 
+def test_unwrap_is_numpys_to_the_bit():
+    """paths._unwrap (np.unwrap's work skipped when no step reaches pi) gives np.unwrap's bits:
+    on angles without a wrap (a -0.0 below the first sample made 0.0, as np.unwrap does), with
+    wraps either way, with a step of exactly pi, and with a NaN."""
+    t = np.linspace(0.0, 1.0, 201)
+    smooth = np.stack((0.3 * np.sin(5 * t), -0.2 + 0.1 * t), axis=-1)
+    smooth[[0, 7], 1] = -0.0
+    wrapped = np.stack((np.angle(np.exp(12j * t)), np.angle(np.exp(-9j * t))), axis=-1)
+    half_turn = np.array([[0.0, 0.0], [np.pi, 0.1], [0.2, 0.2]])
+    with_nan = smooth.copy()
+    with_nan[50, 0] = np.nan
+    for qa in (smooth, wrapped, half_turn, with_nan):
+        expected = np.unwrap(qa, axis=0)
+        got = paths._unwrap(qa.copy())
+        assert got.tobytes() == expected.tobytes()
+    assert np.abs(np.diff(paths._unwrap(wrapped.copy()), axis=0)).max() < 0.1  # the wraps were undone
+
+
 @pytest.mark.parametrize(
     "make, match",
     [

@@ -361,7 +361,7 @@ class Path:
                 f"[{inner:.4g}, {outer:.4g}] m"
             )
         qa0 = kinematics.inverse(P.value, params, self.elbow)
-        qa0 = np.unwrap(qa0, axis=0)  # continuous in time (atan2 wraps at +-pi)
+        qa0 = _unwrap(qa0)  # continuous in time (atan2 wraps at +-pi)
         manip = np.abs(np.cos(qa0[:, 1]))  # |det J| / (l1 l2)
         if np.any(manip < _MIN_MANIPULABILITY):
             bad = int(np.argmax(manip < _MIN_MANIPULABILITY))
@@ -468,6 +468,19 @@ def check_waypoint_fit(seg: _Spline, sample: PathSample, params: RobotParameters
                 f"speed fall smoothly to zero towards the {point} point (repeat it to hold still "
                 "there), or add waypoints near it"
             )
+
+
+def _unwrap(qa: np.ndarray) -> np.ndarray:
+    """``np.unwrap(qa, axis=0)`` of angles ``qa`` (n, 2) [rad], in place when no step needs it.
+
+    np.unwrap corrects only the steps of at least pi between samples; without one it returns
+    ``qa[1:] + 0`` below ``qa[0]``, which this adds directly (the same bits, -0.0 made 0.0 as
+    there) instead of its modulo and cumulative sum (0.15 ms of a 3301-sample path).
+    """
+    if np.all(np.abs(np.diff(qa, axis=0)) < np.pi):
+        qa[1:] += 0.0
+        return qa
+    return np.unwrap(qa, axis=0)
 
 
 def _in_annulus(P: np.ndarray, params: RobotParameters) -> np.ndarray:

@@ -9,6 +9,7 @@ loop of this module) -> sensors and signals as NumPy arrays (:func:`record`, a :
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, NamedTuple
@@ -138,6 +139,7 @@ def _smallest_eigenvalue(m: np.ndarray) -> float:
     return float(mean - math.hypot(half_diff, m[0, 1]))
 
 
+@functools.lru_cache(maxsize=256)
 def substeps(ts: float, robot: RobotParameters, *, tcp_accuracy: float = TCP_ACCURACY) -> int:
     """RK4 steps per sample period for a tcp accuracy budget [m] (docs/model.md section 8).
 
@@ -145,6 +147,8 @@ def substeps(ts: float, robot: RobotParameters, *, tcp_accuracy: float = TCP_ACC
     <= SPRING_STEP``, both scaled by ``(tcp_accuracy / TCP_ACCURACY)^(1/ACCURACY_ORDER)``.
     3 at the nominal parameters and Ts = 1 ms; the kernel refines the samples where a motor's
     friction switches (:func:`flexarm._kernel.rk4_interval`).
+    Cached: an integer that depends on the arguments' values only (the spring modes' bound costs
+    0.07 ms of each run otherwise).
 
     Parameters
     ----------
@@ -180,6 +184,17 @@ class Prepared:
     tau_ffw: np.ndarray | None = None  # the feed-forward torque it adds (ff + corrections)
 
 
+def _stream(seed: int, name: str) -> np.random.Generator:
+    """The generator of the stream ``name`` of :data:`STREAMS`: child ``STREAMS.index(name)`` of the seed.
+
+    ``SeedSequence(seed, spawn_key=(i,))`` is child ``i`` of ``SeedSequence(seed).spawn``, and
+    ``Generator(PCG64(.))`` what ``default_rng`` makes of it: the same numbers, without the
+    parent, the unused children and ``default_rng``'s dispatch (a tenth of a millisecond per run).
+    Only the streams that are drawn are made.
+    """
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS.index(name),))))
+
+
 def prepare(
     sc: Scenario, corrections: Corrections | None = None, *, engine: Literal["compiled", "reference"] = "compiled"
 ) -> Prepared:
@@ -198,11 +213,9 @@ def prepare(
     q0, _ = dynamics.static_equilibrium(sample.qa[0, 0], robot)
     x0 = np.concatenate((q0, np.zeros(4)))
     n = sample.t.size
-    # one seed per stream, spawned in STREAMS order; a generator only for a stream that is drawn
-    qm_seed, acc_seed, drift_seed = np.random.SeedSequence(sc.seed).spawn(len(STREAMS))
     if sc.noise is not None:
-        qm_noise = np.random.default_rng(qm_seed).standard_normal((n, 2)) * sc.noise.sigma_qm
-        acc_noise = np.random.default_rng(acc_seed).standard_normal((n, 2)) * sc.noise.sigma_acc
+        qm_noise = _stream(sc.seed, "qm_noise").standard_normal((n, 2)) * sc.noise.sigma_qm
+        acc_noise = _stream(sc.seed, "acc_noise").standard_normal((n, 2)) * sc.noise.sigma_acc
     else:
         qm_noise = acc_noise = np.zeros((n, 2))
     qm_ref, tau_ffw = ff.qm_ref, ff.tau_ffw
@@ -212,7 +225,7 @@ def prepare(
         corrections.check(n, f"scenario {sc.name} on path {sc.path.name}")
         qm_ref, tau_ffw = qm_ref + corrections.qm_ref, tau_ffw + corrections.tau_ffw
     if sc.drift_walk is not None:
-        acc_drift = sc.drift_walk.offset(n, ts, np.random.default_rng(drift_seed))
+        acc_drift = sc.drift_walk.offset(n, ts, _stream(sc.seed, "drift_walk"))
     else:
         acc_drift = np.zeros((n, 2))
     n_sub = substeps(ts, robot, tcp_accuracy=sc.tcp_accuracy)
@@ -425,7 +438,8 @@ def _signals(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
                                                      _kernel.pack_sensor(sc.mounting, robot.g))
     t = prep.sample.t
     off = np.zeros((t.size, 2))  # the ground truth of an effect that is off
-    acc_offset = np.full((t.size, 2), sc.drift) + prep.acc_drift  # the drift and its walk
+    # the drift and its walk (the drift's row tiled: NumPy fills and adds a broadcast (2,) row slowly)
+    acc_offset = np.tile(np.asarray(sc.drift, dtype=float), (t.size, 1)) + prep.acc_drift
     acc_meas = acc_true_mount + acc_offset + prep.acc_noise
     values = {
         "P_ref": prep.sample.P[0],
