@@ -31,6 +31,7 @@ entry points release the GIL (``nogil=True``), so threads can run simulations in
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import threading
@@ -45,7 +46,7 @@ from .parameters import ControllerParameters, RobotParameters
 
 #: Said once per process on stderr when flexarm's compiled functions really compile (first use,
 #: or after a change of their source); loading them from numba's disk cache says nothing.
-COMPILING_MESSAGE = "flexarm: compiling the simulation kernels (first use, about half a minute; cached for later runs)"
+COMPILING_MESSAGE = "flexarm: compiling the simulation kernels (first use, about a minute; cached for later runs)"
 
 
 class _CompileNotice(event.Listener):
@@ -155,19 +156,21 @@ def pack_robot(robot: RobotParameters, gains: ControllerParameters | None = None
     return p
 
 
-def _harmonics(multipliers: list[float]) -> tuple[float, list[int]] | None:
+@functools.lru_cache(maxsize=64)
+def _harmonics(multipliers: tuple[float, ...]) -> tuple[float, tuple[int, ...]] | None:
     """``(b, n)`` with ``multipliers == n * b`` exactly, ``n`` integers, or None.
 
     ``b`` is the largest such base (the multipliers' rational gcd; floats are binary fractions,
     so the products are exact); None when a harmonic would exceed :data:`_MAX_HARMONIC`.
+    Cached (a function of the values; its fractions cost more than the rest of a run's packing).
     """
     fractions = [Fraction(m) for m in multipliers]
     nonzero = [f for f in fractions if f != 0]
     if not nonzero:
-        return 1.0, [0] * len(fractions)
+        return 1.0, (0,) * len(fractions)
     den = math.lcm(*(f.denominator for f in nonzero))
     base = Fraction(math.gcd(*(int(f * den) for f in nonzero)), den)
-    n = [int(f / base) for f in fractions]
+    n = tuple(int(f / base) for f in fractions)
     if max(abs(v) for v in n) > _MAX_HARMONIC:
         return None
     return float(base), n
@@ -182,7 +185,7 @@ def pack_effects(ripple, resolver, chirp, force, t_end: float) -> np.ndarray:  #
         e[C_RIP : T_3 + 1] = multipliers = (ripple.C, *ripple.T)
         e[PHI_C : PHI_T3 + 1] = phases = (ripple.phi_c, *ripple.phi_t)
         # a term without amplitude does not constrain the base
-        harmonics = _harmonics([m if a != 0.0 else 0.0 for a, m in zip(amplitudes, multipliers)])
+        harmonics = _harmonics(tuple(m if a != 0.0 else 0.0 for a, m in zip(amplitudes, multipliers)))
         if harmonics is not None:
             base, n = harmonics
             e[RIPPLE_HARMONIC], e[RIPPLE_BASE] = 1.0, base
@@ -204,7 +207,10 @@ def pack_effects(ripple, resolver, chirp, force, t_end: float) -> np.ndarray:  #
 
 # -- the hot path works on values: the packed parameters, the state and its rate as tuples ------
 # (no reference counting, no memory traffic: the compiler keeps them in registers). The entry
-# points take arrays and convert them once (:func:`_values`).
+# points take arrays and convert them once (:func:`_values`). A sample's functions (_observe,
+# _plant_sample, _interval, _rk4_steps, _rk4_step, _rhs) are inlined into the loops that call
+# them: a call passes the packed parameters by value (86 floats copied), which took a fifth of
+# the closed loop's time at five calls per sample. The price is compile time (first use only).
 
 
 @njit(cache=True, inline="always")
@@ -486,12 +492,6 @@ def _rhs(x, trig, u1: float, u2: float, chirp: float, force: bool, p, e):  # noq
             (ts2 + dd2 - friction(eta2 * w4, p, 1) + eta2 * um2) * _at(p, INV_INERTIA, 1))
 
 
-@njit(cache=True)
-def _xdot(x, trig, u1: float, u2: float, chirp: float, force: bool, p, e):  # noqa: ANN001, ANN202
-    """:func:`_rhs` as a called function (one inlined copy for the callers outside the RK4 stages)."""
-    return _rhs(x, trig, u1, u2, chirp, force, p, e)
-
-
 @njit(cache=True, nogil=True)
 def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, force: bool, p: np.ndarray, e: np.ndarray,
         out: np.ndarray) -> None:
@@ -503,7 +503,7 @@ def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, force: bool, p: np.ndarray, 
     """
     pt, et = _values(p, e)
     xt = to_fixed_tuple(x, 8)
-    xd = _xdot(xt, _angles(xt, pt, et), tau_m[0], tau_m[1], chirp_sine(t, et), force, pt, et)
+    xd = _rhs(xt, _angles(xt, pt, et), tau_m[0], tau_m[1], chirp_sine(t, et), force, pt, et)
     for j in range(8):
         out[j] = xd[j]
 
@@ -520,7 +520,7 @@ def _rk4_step(x, anchor, u1: float, u2: float, t: float, t_stop: float, chirp: f
     sample's state, from which every stage's sines and cosines are rotated. The tcp force is
     decided at the step's midpoint (steps never straddle a switch). Returns the new state and
     the chirp's sine at t_stop. (One call site of the inlined right-hand side: the stages are a loop;
-    inlined into :func:`_rk4_steps`, so that the packed parameters are not passed per step.)
+    inlined into :func:`_rk4_steps`.)
     """
     h = t_stop - t
     tm = t + 0.5 * h
@@ -538,13 +538,14 @@ def _rk4_step(x, anchor, u1: float, u2: float, t: float, t_stop: float, chirp: f
     return _axpy(x, h / 6.0, acc), chirp_1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rk4_steps(x, anchor, u1: float, u2: float, t0: float, ts: float, n: int, chirp: float, k1, p, e):  # noqa: ANN001, ANN202
     """n RK4 steps over [t0, t0 + ts] (step s from t0 + s h to t0 + (s + 1) h), split at force switches.
 
     anchor = :func:`_angles` of x; k1 = x' at (x, t0) (the first stage of the first step);
     chirp = the chirp's sine at t0. Returns the state at t0 + n h. One call site of the inlined
-    :func:`_rk4_step`: a step split by a switch takes two turns of the loop.
+    :func:`_rk4_step`: a step split by a switch takes two turns of the loop. (Inlined at its one
+    call site in :func:`_interval`.)
     """
     h = ts / n
     have_k1 = True
@@ -575,16 +576,19 @@ def friction_switched(x_start, x_end, p) -> bool:  # noqa: ANN001
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _interval(x, trig, u1: float, u2: float, t0: float, ts: float, n_sub: int, chirp: float, k1, p, e):  # noqa: ANN001, ANN202
     """:func:`rk4_interval` on values: trig = :func:`_angles` of x, k1 = x' at (x, t0), chirp = its sine at t0.
 
-    Returns the state at t0 + ts and whether the interval was refined.
+    Returns the state at t0 + ts and whether the interval was refined. A loop of at most two
+    turns (``n_sub`` steps, then ``REFINE * n_sub``), so that :func:`_rk4_steps` has one call site.
     """
-    x_end = _rk4_steps(x, trig, u1, u2, t0, ts, n_sub, chirp, k1, p, e)
-    if not friction_switched(x, x_end, p):
-        return x_end, False
-    return _rk4_steps(x, trig, u1, u2, t0, ts, n_sub * REFINE, chirp, k1, p, e), True
+    m = n_sub
+    while True:
+        x_end = _rk4_steps(x, trig, u1, u2, t0, ts, m, chirp, k1, p, e)
+        if m != n_sub or not friction_switched(x, x_end, p):
+            return x_end, m != n_sub
+        m = n_sub * REFINE
 
 
 @njit(cache=True, nogil=True)
@@ -599,7 +603,7 @@ def rk4_interval(x: np.ndarray, tau_m: np.ndarray, t0: float, ts: float, n_sub: 
     xt = to_fixed_tuple(x, 8)
     trig = _angles(xt, pt, et)
     chirp = chirp_sine(t0, et)
-    k1 = _xdot(xt, trig, tau_m[0], tau_m[1], chirp, force_active(t0, et), pt, et)
+    k1 = _rhs(xt, trig, tau_m[0], tau_m[1], chirp, force_active(t0, et), pt, et)
     x_end, refined = _interval(xt, trig, tau_m[0], tau_m[1], t0, ts, n_sub, chirp, k1, pt, et)
     for j in range(8):
         x[j] = x_end[j]
@@ -609,7 +613,7 @@ def rk4_interval(x: np.ndarray, tau_m: np.ndarray, t0: float, ts: float, n_sub: 
 # -- the sampled loop --------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _observe(x, k: int, qm_noise: np.ndarray, p, e, out: np.ndarray) -> int:  # noqa: ANN001
     for i in range(2):
         if not (math.isfinite(x[i]) and math.isfinite(x[2 + i])
@@ -643,12 +647,12 @@ def observe(x: np.ndarray, k: int, qm_noise: np.ndarray, p: np.ndarray, e: np.nd
     return _observe(to_fixed_tuple(x, 8), k, qm_noise, pt, et, out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _plant_sample(x, u1: float, u2: float, k: int, ts: float, n_sub: int, p, e, out: np.ndarray):  # noqa: ANN001, ANN202
     t = k * ts
     chirp = chirp_sine(t, e)
     trig = _angles(x, p, e)
-    xd = _xdot(x, trig, u1, u2, chirp, force_active(t, e), p, e)  # at the sample: the first RK4 stage too
+    xd = _rhs(x, trig, u1, u2, chirp, force_active(t, e), p, e)  # at the sample: the first RK4 stage too
     for i in range(2):
         u = u1 if i == 0 else u2
         out[TAU_M, k, i] = u
@@ -848,7 +852,7 @@ def _measure(x, k: int, ts: float, noise: np.ndarray, p, e, s, out: np.ndarray, 
     # the arm rows of x' do not depend on the motor torques (nor on the chirp): zero for the
     # torques of sample k, which the controller computes from these measurements
     t = k * ts
-    xd = _xdot(x, _angles(x, p, e), 0.0, 0.0, 0.0, force_active(t, e), p, e)
+    xd = _rhs(x, _angles(x, p, e), 0.0, 0.0, 0.0, force_active(t, e), p, e)
     acc_x, acc_z = _specific_force(x, xd[4], xd[5], p, s)
     meas[k, MEAS_QM] = out[QM_MEAS, k, 0]
     meas[k, MEAS_QM + 1] = out[QM_MEAS, k, 1]
