@@ -391,7 +391,7 @@ def section_preparation(rep: int) -> list[str]:
     robot, ts, path = sc.complexity.apply(sc.ffw_robot), sc.ts, sc.path
     t = np.arange(path.sample(robot, ts).t.size) * ts
     P = path._jet(t)
-    qa0 = np.unwrap(kinematics.inverse(P.value, robot), axis=0)
+    qa0 = paths._unwrap(kinematics.inverse(P.value, robot))
     sample = path.sample(robot, ts, limits=sc.limits)
     p = _kernel.pack_robot(robot)
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
@@ -399,9 +399,8 @@ def section_preparation(rep: int) -> list[str]:
     ff = feedforward(sample, robot, ts)
 
     def streams_and_state():  # noqa: ANN202  (as prepare does them)
-        qm_seed, acc_seed, _ = np.random.SeedSequence(sc.seed).spawn(len(simulation.STREAMS))
-        return (np.random.default_rng(qm_seed).standard_normal((t.size, 2)) * sc.noise.sigma_qm,
-                np.random.default_rng(acc_seed).standard_normal((t.size, 2)) * sc.noise.sigma_acc,
+        return (simulation._stream(sc.seed, "qm_noise").standard_normal((t.size, 2)) * sc.noise.sigma_qm,
+                simulation._stream(sc.seed, "acc_noise").standard_normal((t.size, 2)) * sc.noise.sigma_acc,
                 dynamics.static_equilibrium(sample.qa[0, 0], robot), simulation.substeps(ts, robot))
 
     parts = {
@@ -409,7 +408,7 @@ def section_preparation(rep: int) -> list[str]:
         "prepare": lambda: simulation.prepare(sc),
         "path sampling": lambda: path.sample(robot, ts, limits=sc.limits),
         "  segments and time laws (Taylor coefficients of the tcp path; lines compiled)": lambda: path._jet(t),
-        "  closed-form inverse kinematics + unwrap": lambda: np.unwrap(kinematics.inverse(P.value, robot), axis=0),
+        "  closed-form inverse kinematics + unwrap": lambda: paths._unwrap(kinematics.inverse(P.value, robot)),
         "  derivatives of the inverse kinematics (compiled)":
             lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l),
         "feed-forward": lambda: feedforward(sample, robot, ts),
