@@ -147,7 +147,8 @@ class ModelFit:
     mean_white2 : float
         Mean square of the filter's whitened innovations at the fit (1 where its model is right).
     evaluations : int
-        Filter passes run (the fit's; the link torque's search runs more).
+        Filter passes run (the fit's, and the pass of :attr:`log_cov_noise`; the searches of the
+        link torque and the drift walk run more).
     link_torque : float
         The link torque's intensity at the fitted model by maximum likelihood (:func:`link_torque`):
         the standard deviation per joint [N m, arm side] of what the fitted model leaves out,
@@ -249,8 +250,9 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
     inp : EstimatorInput
         The record.
     noise : EkfNoise, optional
-        The fit's filter settings (default :func:`fit_noise`); the link torque's intensity
-        is then estimated at the fitted model (:func:`link_torque`, :attr:`ModelFit.link_torque`).
+        The fit's filter settings (default :func:`fit_noise`); the link torque's and the
+        offset walk's intensities are then estimated at the fitted model (:func:`link_torque`,
+        :func:`drift_walk`; :attr:`ModelFit.link_torque`, :attr:`ModelFit.drift_walk`).
     parameters : sequence of str
         Groups of :data:`GROUPS`, one factor per joint each, always fitted.
     extensions : sequence of sequences of str
