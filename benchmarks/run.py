@@ -41,7 +41,7 @@ import flexarm
 from flexarm import _kernel, accelerometer, dataset, dynamics, effects, kinematics, paths, simulation
 from flexarm.dataset import to_dataset
 from flexarm.controllers import Pid
-from flexarm.feedforward import feedforward
+from flexarm.feedforward import feedforward, ode_substeps
 from flexarm.scenarios import TCP_ACCURACY
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -397,6 +397,7 @@ def section_preparation(rep: int) -> list[str]:
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
     dq0 = dynamics.tau_s_inverse(-tau[0][0], robot)
     ff = feedforward(sample, robot, ts)
+    n_ode = ode_substeps(ts, robot)
 
     def streams_and_state():  # noqa: ANN202  (as prepare does them)
         return (simulation._stream(sc.seed, "qm_noise").standard_normal((t.size, 2)) * sc.noise.sigma_qm,
@@ -410,12 +411,14 @@ def section_preparation(rep: int) -> list[str]:
         "  segments and time laws (Taylor coefficients of the tcp path; lines compiled)": lambda: path._jet(t),
         "  closed-form inverse kinematics + unwrap": lambda: paths._unwrap(kinematics.inverse(P.value, robot)),
         "  derivatives of the inverse kinematics (compiled)":
-            lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l),
+            lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l,
+                                                      paths._MIN_MANIPULABILITY),
         "feed-forward": lambda: feedforward(sample, robot, ts),
         "  arm torque and its derivatives (compiled)": lambda: _kernel.arm_torque_derivatives(sample.qa, p),
-        "  deflection ODE, with dq' and dq'' at the samples (compiled)":
-            lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, 5),
-        "  motor friction (compiled)": lambda: _kernel.motor_friction(ff.qm_ref_dot, p),
+        f"  deflection ODE, with dq' and dq'' at the samples (compiled, {n_ode} RK4 steps per sample)":
+            lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, n_ode),
+        "  motor reference and torque, with the motor friction (compiled)":
+            lambda: _kernel.motor_reference(sample.qa, ff.dq, tau[0], p),
         "noise streams, initial state, sub-step rule": streams_and_state,
         "reference preparation (Taylor jets throughout)": lambda: simulation.prepare(sc, engine="reference"),
     }
@@ -424,7 +427,7 @@ def section_preparation(rep: int) -> list[str]:
     share = (best["path sampling"] + best["feed-forward"]) / sim
     rest = {  # the parts not timed alone, by difference
         "path sampling": "  the rest, by difference: reachability, singularity and limit checks, derivative arrays",
-        "feed-forward": "  the rest, by difference: static deflection, motor reference and torque (NumPy)",
+        "feed-forward": "  the rest, by difference: packed parameters, static deflection",
     }
     lines = ["## Preparation: path sampling and feed-forward of sim1 on path A", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]

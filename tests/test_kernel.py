@@ -118,10 +118,21 @@ _COMPILE_SMALL_KERNELS = """
 import numpy as np, flexarm
 from flexarm import _kernel
 p = _kernel.pack_robot(flexarm.RobotParameters.nominal())
-_kernel.motor_friction(np.zeros((3, 2)), p)                   # a first compile
+_kernel.motor_reference(np.zeros((3, 3, 2)), np.zeros((3, 3, 2)), np.zeros((3, 2)), p)  # a first compile
 _kernel.arm_torque_derivatives(np.zeros((5, 3, 2)), p)         # a second one: still one line
 print("ok")
 """
+
+
+def test_a_users_function_without_a_module_compiles_beside_flexarm():
+    """The compile notice ignores what is not flexarm's, even a function made by exec() whose
+    __module__ is None (it raised AttributeError inside numba's compile, failing the user's code)."""
+    import numba
+
+    namespace: dict = {}
+    exec("def twice(x):\n    return 2.0 * x\n", namespace)
+    assert namespace["twice"].__module__ is None
+    assert numba.njit(namespace["twice"])(1.5) == 3.0
 
 
 def test_compiling_says_so_once_and_loading_says_nothing(tmp_path):

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flexarm import kinematics, paths
+from flexarm import _kernel, kinematics, paths
 from flexarm.errors import InputFileError, PathError
 from flexarm.parameters import RobotParameters
 from flexarm.paths import PathLimits, cartesian_path, csv_path, get_path, joint_path, predefined
@@ -287,6 +287,47 @@ def test_unwrap_is_numpys_to_the_bit():
         got = paths._unwrap(qa.copy())
         assert got.tobytes() == expected.tobytes()
     assert np.abs(np.diff(paths._unwrap(wrapped.copy()), axis=0)).max() < 0.1  # the wraps were undone
+
+
+@settings(max_examples=30, deadline=None)
+@given(radius=st.floats(0.55, 2.25), angle=st.floats(-4.0, 4.0), turns=st.floats(-3.0, 3.0),
+       n=st.integers(1, 400), elbow=st.sampled_from(["up", "down"]))
+def test_compiled_inverse_kinematics_is_the_readable_one_to_the_bit(radius, angle, turns, n, elbow):
+    """_kernel.inverse_kinematics against kinematics.inverse and paths._unwrap: the same bits, on
+    arcs that may circle the base (atan2 wraps) and cross ``|P|^2 = l1^2 + l2^2`` (the
+    elbow-down qa2 wraps); where it says that nothing wraps, np.unwrap changes nothing."""
+    phi = angle + turns * np.linspace(0.0, 2.0 * np.pi, n)
+    r = radius * (1.0 + 0.1 * np.sin(np.linspace(0.0, 3.0, n)))
+    r = np.clip(r, 0.501, 2.299)  # inside the annulus [0.5, 2.3] m of the nominal links
+    P = np.stack((r * np.cos(phi), r * np.sin(phi)), axis=-1)
+    coefficients = np.zeros((n, 2, paths.ORDER + 1))
+    coefficients[..., 0] = P
+    qa, unreachable, singular, wraps = _kernel.inverse_kinematics_taylor(
+        coefficients, *P0.l, 1.0 if elbow == "up" else -1.0, 0.0)
+    assert unreachable == singular == -1
+    expected = kinematics.inverse(P, P0, elbow)
+    assert wraps == (not np.all(np.abs(np.diff(expected, axis=0)) < np.pi))
+    qa = qa[..., 0]
+    assert (np.unwrap(qa, axis=0) if wraps else qa).tobytes() == paths._unwrap(expected).tobytes()
+
+
+def test_compiled_inverse_kinematics_stops_at_the_first_point_refused():
+    """The same points as paths._in_annulus refuses (too far, too near, at the base, not finite)
+    and as the readable engine's |cos qa2| below the limit (near the annulus' outer rim)."""
+    def first_refused(points, min_manipulability=paths._MIN_MANIPULABILITY):
+        c = np.zeros((len(points), 2, paths.ORDER + 1))
+        c[..., 0] = points
+        return _kernel.inverse_kinematics_taylor(c, *P0.l, 1.0, min_manipulability)[1:3]
+
+    for outside in ((2.31, 0.0), (0.0, 0.49), (0.0, 0.0), (np.nan, 1.0), (np.inf, 0.0)):
+        P = np.array([[1.3, 0.8], [1.31, 0.81], outside, [1.3, 0.8]])
+        assert first_refused(P) == (2, -1)
+        assert np.flatnonzero(~paths._in_annulus(P, P0)).tolist() == [2]
+    rims = np.array([[1.3, 0.8], [0.0, 2.3 - 1e-5], [0.0, 2.3 - 1e-6], [1.3, 0.8]])  # |cos qa2| 6.0e-3, 1.9e-3
+    manipulability = np.abs(np.cos(kinematics.inverse(rims, P0)[:, 1]))
+    for limit in (1e-3, 2e-3, 1e-2):
+        expected = np.flatnonzero(manipulability < limit)
+        assert first_refused(rims, limit) == (-1, int(expected[0]) if expected.size else -1)
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ feed-forward the derivatives of the arm torque, exactly and without finite diffe
 
 from __future__ import annotations
 
+import functools
 import math
 from math import factorial
 
@@ -40,13 +41,12 @@ class Jet:
     def derivatives(self) -> np.ndarray:
         """``f^(k)`` for ``k = 0..K``, leading axis k (a new C-contiguous array).
 
-        One product per order into its contiguous slab (half the time of one broadcast product
-        over the transposed coefficients, the same products).
+        The products ``c_k k!``, compiled: NumPy's product over the strided slab ``c[..., k]``
+        took 0.1 ms per path and feed-forward of 3301 samples, a fifth of it compiled.
         """
-        out = np.empty((self.order + 1,) + self.shape)
-        for k in range(self.order + 1):
-            np.multiply(self.c[..., k], float(factorial(k)), out=out[k])
-        return out
+        order = self.order
+        c = np.ascontiguousarray(self.c).reshape(-1, order + 1)
+        return _derivatives(c, _factorials(order)).reshape((order + 1,) + self.shape)
 
     @property
     def order(self) -> int:
@@ -155,6 +155,25 @@ class Jet:
     @property
     def value(self) -> np.ndarray:
         return self.c[..., 0]
+
+
+@functools.lru_cache(maxsize=None)
+def _factorials(order: int) -> np.ndarray:
+    """``k!`` for ``k = 0..order`` as floats (read-only: cached)."""
+    f = np.array([float(factorial(k)) for k in range(order + 1)])
+    f.flags.writeable = False
+    return f
+
+
+@njit(cache=True, nogil=True)
+def _derivatives(c: np.ndarray, factorials: np.ndarray) -> np.ndarray:
+    """``out[k, e] = c[e, k] * k!``: derivatives (m rows, order first) from Taylor coefficients (m, K + 1)."""
+    m, n = c.shape
+    out = np.empty((n, m))
+    for e in range(m):
+        for k in range(n):
+            out[k, e] = c[e, k] * factorials[k]
+    return out
 
 
 @njit(cache=True, nogil=True)

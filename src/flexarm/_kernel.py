@@ -58,7 +58,8 @@ class _CompileNotice(event.Listener):
 
     def on_start(self, ev: event.Event) -> None:
         dispatcher = ev.data["dispatcher"]
-        if getattr(dispatcher.py_func, "__module__", "").partition(".")[0] != "flexarm":
+        # (a function made by exec() without __name__ in its globals has __module__ None)
+        if (getattr(dispatcher.py_func, "__module__", None) or "").partition(".")[0] != "flexarm":
             return
         with self._lock:
             if self._said:
@@ -992,24 +993,40 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
 
 
 @njit(cache=True, nogil=True)
-def inverse_kinematics_taylor(P: np.ndarray, qa0: np.ndarray, l1: float, l2: float) -> np.ndarray:
+def inverse_kinematics_taylor(P: np.ndarray, l1: float, l2: float, sign: float,
+                              min_manipulability: float):  # noqa: ANN201
     """Taylor coefficients of the arm angles from those of the tcp path (kinematics.forward inverted).
 
-    Order by order: the k-th coefficient of ``P = (l1 sin q1 + l2 cos q12, l1 cos q1 - l2 sin q12)``,
-    ``q12 = q1 + q2``, is ``J(qa0) qa_k`` plus terms of the lower orders (the sine and cosine
-    recurrences of :meth:`flexarm._jet.Jet.sin_cos`), solved for ``qa_k`` with ``det J = -l1 l2 cos q2``.
+    Order 0 is kinematics.inverse, its operations in its order (the same bits), after a check
+    that the point lies in the reachable annulus (paths._in_annulus: squared distances). The
+    sines and cosines of ``q1`` and ``q12 = q1 + q2`` follow from the same triangle without a
+    call: ``q2 = atan2(s2, c2)``, ``q1 = pi/2 - atan2(sg, cg) - atan2(z, x)``, so
+    ``sin q1 = (cg x - sg z) / r``, ``cos q1 = (sg x + cg z) / r`` and ``q12``'s by the angle
+    sum (equal to round-off to the sines of the angles). Then order by order: the k-th
+    coefficient of ``P = (l1 sin q1 + l2 cos q12, l1 cos q1 - l2 sin q12)`` is ``J qa_k`` plus
+    terms of the lower orders (the sine and cosine recurrences of
+    :meth:`flexarm._jet.Jet.sin_cos`), solved for ``qa_k`` with ``det J = -l1 l2 cos q2``.
 
     Parameters
     ----------
     P : ndarray, shape (n, 2, K + 1)
         Normalised Taylor coefficients ``P^(k) / k!`` of the tcp position [m/s^k].
-    qa0 : ndarray, shape (n, 2)
-        The arm angles at the samples (closed-form inverse kinematics) [rad].
+    sign : float
+        1.0 for elbow-up, -1.0 for elbow-down.
+    min_manipulability : float
+        Smallest ``|det J| / (l1 l2) = |cos q2|`` accepted.
 
     Returns
     -------
-    ndarray, shape (n, 2, K + 1)
-        ``qa^(k) / k!`` [rad/s^k].
+    qa : ndarray, shape (n, 2, K + 1)
+        ``qa^(k) / k!`` [rad/s^k] (filled only before a point refused).
+    unreachable, singular : int
+        The first point outside the annulus (or not finite), the first below
+        ``min_manipulability``; -1 for none. The pass stops at the first of either.
+    wraps : bool
+        Whether an angle steps by pi or more between samples, where atan2 wraps (the caller
+        unwraps ``qa[..., 0]``); else each angle after the first has had 0.0 added, as
+        np.unwrap does.
     """
     n, order = P.shape[0], P.shape[2] - 1
     qa = np.empty((n, 2, order + 1))
@@ -1019,11 +1036,29 @@ def inverse_kinematics_taylor(P: np.ndarray, qa0: np.ndarray, l1: float, l2: flo
     inv_k = np.empty(order + 1)
     for k in range(1, order + 1):
         inv_k[k] = 1.0 / k
+    inner, outer = abs(l1 - l2), l1 + l2
+    wraps = False
     for i in range(n):
-        u[0, 0], u[0, 1] = qa0[i, 0], qa0[i, 0] + qa0[i, 1]
-        for a in range(2):
-            s[0, a], c[0, a] = math.sin(u[0, a]), math.cos(u[0, a])
-        inv_det = 1.0 / (-l1 * l2 * (c[0, 0] * c[0, 1] + s[0, 0] * s[0, 1]))
+        x, z = P[i, 0, 0], P[i, 1, 0]
+        lp2 = x * x + z * z
+        if not (math.isfinite(lp2) and lp2 <= outer * outer and lp2 >= inner * inner and lp2 > 0):
+            return qa, i, -1, wraps
+        lp = math.sqrt(lp2)
+        s2 = min(max((l1 * l1 + l2 * l2 - lp2) / (2.0 * l1 * l2), -1.0), 1.0)
+        c2 = sign * math.sqrt(1.0 - s2 * s2)
+        if abs(c2) < min_manipulability:
+            return qa, -1, i, wraps
+        cg = min(max((l1 * l1 + lp2 - l2 * l2) / (2.0 * l1 * lp), -1.0), 1.0)
+        sg = sign * math.sqrt(1.0 - cg * cg)
+        q1 = math.pi / 2 - math.atan2(sg, cg) - math.atan2(z, x)
+        q2 = math.atan2(s2, c2)
+        if i > 0:
+            wraps = wraps or abs(q1 - qa[i - 1, 0, 0]) >= math.pi or abs(q2 - qa[i - 1, 1, 0]) >= math.pi
+            q1, q2 = q1 + 0.0, q2 + 0.0
+        qa[i, 0, 0], qa[i, 1, 0] = q1, q2
+        s[0, 0], c[0, 0] = (cg * x - sg * z) / lp, (sg * x + cg * z) / lp
+        s[0, 1], c[0, 1] = s[0, 0] * c2 + c[0, 0] * s2, c[0, 0] * c2 - s[0, 0] * s2
+        inv_det = 1.0 / (-l1 * l2 * c2)
         for k in range(1, order + 1):
             ps0 = ps1 = pc0 = pc1 = 0.0  # the recurrences' terms of the lower orders
             for j in range(1, k):
@@ -1040,19 +1075,44 @@ def inverse_kinematics_taylor(P: np.ndarray, qa0: np.ndarray, l1: float, l2: flo
             s[k, 0], c[k, 0] = u1 * c[0, 0] + ps0, -u1 * s[0, 0] + pc0
             s[k, 1], c[k, 1] = u12 * c[0, 1] + ps1, -u12 * s[0, 1] + pc1
             qa[i, 0, k], qa[i, 1, k] = u1, u12 - u1
-        qa[i, 0, 0], qa[i, 1, 0] = qa0[i, 0], qa0[i, 1]
-    return qa
+    return qa, -1, -1, wraps
 
 
 @njit(cache=True, nogil=True)
-def motor_friction(qm_dot: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """dynamics.motor_friction of motor speeds ``qm_dot`` (n, 2) [rad/s]: f_m (n, 2), arm side [N m]."""
+def motor_reference(qa: np.ndarray, dq: np.ndarray, tau_arm: np.ndarray, p: np.ndarray):  # noqa: ANN201
+    """Steps 3 and 4 of the feed-forward (flexarm.feedforward): motor reference and torque.
+
+    ``qm_ref = eta (qa - dq)``, ``qm_ref' = eta (qa' - dq')`` and
+    ``tau_ffw = jm eta (qa'' - dq'') + tau_arm / eta + f_m(qm_ref') / eta``, per sample and joint,
+    with NumPy's operations in NumPy's order (the same bits as the readable engine's arrays).
+
+    Parameters
+    ----------
+    qa : ndarray, shape (K + 1, n, 2), K >= 2
+        The arm-angle reference and its derivatives [rad/s^k].
+    dq : ndarray, shape (3, n, 2)
+        The deflection and its first two derivatives [rad/s^k].
+    tau_arm : ndarray, shape (n, 2)
+        Arm torque [N m], arm side.
+
+    Returns
+    -------
+    qm_ref, qm_ref_dot, tau_ffw : ndarray, shape (n, 2)
+        [rad], [rad/s], [N m] motor side.
+    """
     pt = _robot_values(p)
-    out = np.empty(qm_dot.shape)
-    for k in range(qm_dot.shape[0]):
-        out[k, 0] = friction(qm_dot[k, 0], pt, 0)
-        out[k, 1] = friction(qm_dot[k, 1], pt, 1)
-    return out
+    n = tau_arm.shape[0]
+    qm_ref, qm_ref_dot, tau_ffw = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
+    for i in range(2):
+        eta = _at(pt, ETA, i)
+        jm_eta = _at(pt, JM, i) * eta
+        for k in range(n):
+            qm_ref[k, i] = eta * (qa[0, k, i] - dq[0, k, i])
+            rate = eta * (qa[1, k, i] - dq[1, k, i])
+            qm_ref_dot[k, i] = rate
+            tau_ffw[k, i] = (jm_eta * (qa[2, k, i] - dq[2, k, i]) + tau_arm[k, i] / eta
+                             + friction(rate, pt, i) / eta)
+    return qm_ref, qm_ref_dot, tau_ffw
 
 
 # second-order Taylor polynomials (c0, c1, c2) as tuples: the arm torque's derivatives

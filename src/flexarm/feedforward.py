@@ -11,7 +11,8 @@ set (which differs from the robot's under model errors):
    (compiled, :func:`flexarm._kernel.deflection_ode`); for an undamped joint ``dq = tau_s^{-1}(-tau_arm)``
    and its derivatives;
 3. ``qm_ref = eta (qa - dq)``;
-4. ``tau_ffw = jm eta (qa'' - dq'') + tau_arm / eta + f_m(qm_ref') / eta``.
+4. ``tau_ffw = jm eta (qa'' - dq'') + tau_arm / eta + f_m(qm_ref') / eta``
+   (3 and 4 compiled in one pass, :func:`flexarm._kernel.motor_reference`, or in NumPy).
 """
 
 from __future__ import annotations
@@ -27,10 +28,14 @@ from ._jet import Jet
 from .parameters import RobotParameters
 from .paths import PathSample
 
-__all__ = ["FeedForward", "feedforward"]
+__all__ = ["FeedForward", "feedforward", "ode_substeps"]
 
-#: Largest step of the deflection ODE in units of its fastest time constant d / k_high: at
-#: h / tau = 0.2 the RK4 error on the transient is ~(0.2)^5/120 ~ 3e-6 relative.
+#: Largest RK4 step of the deflection ODE in units of its fastest time constant d / k_high (5
+#: steps per 1 ms sample nominally). The feed-forward torque takes dq'' from the ODE, which
+#: multiplies the deflection's error by (k / d)^2 ~ 1e6 /s^2, so the closed loop feels the step:
+#: against a feed-forward of 80 steps per sample, the tcp of ideal, sim1 and sim2 on A-D and on a
+#: short path near the speed limit moved by at most 9.8 nm at 0.2, 24.5 nm at 0.25, 81 nm at
+#: 1/3 and 442 nm at 0.5 (2026-12-22). At 0.2 it is 1 % of the closed loop's 1 um budget.
 _ODE_STEP_PER_TIME_CONSTANT = 0.2
 
 
@@ -57,9 +62,10 @@ class FeedForward:
     tau_arm: np.ndarray
 
 
-def _per_sample(joints: object, n: int) -> np.ndarray:
-    """A pair of per-joint constants repeated for ``n`` samples: shape (n, 2)."""
-    return np.tile(np.asarray(joints, dtype=float), (n, 1))
+def ode_substeps(ts: float, params: RobotParameters) -> int:
+    """RK4 steps per sample period ``ts`` [s] of the deflection ODE of the damped joints (at least 1)."""
+    rates = [params.k_high[i] / params.d[i] for i in range(2) if params.d[i] > 0.0]
+    return max(1, math.ceil(ts * max(rates, default=0.0) / _ODE_STEP_PER_TIME_CONSTANT))
 
 
 def feedforward(
@@ -80,8 +86,8 @@ def feedforward(
     ts : float
         Sample period [s].
     engine : {"compiled", "reference"}
-        The arm torque's derivatives (step 1) and the friction (step 4) compiled, or by the
-        readable model functions; equal to round-off.
+        The arm torque's derivatives (step 1) and steps 3-4 compiled, or by the readable model
+        functions and NumPy; equal to round-off.
     """
     p = _kernel.pack_robot(params)
     if engine == "compiled":
@@ -95,9 +101,7 @@ def feedforward(
     damped = np.asarray(params.d) > 0.0
     if damped.any():
         dq0 = dynamics.tau_s_inverse(-tau[0], params)
-        k_max = max(params.k_high[i] / params.d[i] for i in range(2) if damped[i])
-        n_sub = max(1, math.ceil(ts * k_max / _ODE_STEP_PER_TIME_CONSTANT))
-        dq = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, n_sub)  # the undamped columns zero
+        dq = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, ode_substeps(ts, params))  # the undamped columns zero
     else:
         dq = np.empty((3,) + tau.shape)
     if not damped.all():
@@ -109,15 +113,12 @@ def feedforward(
         for i in np.flatnonzero(~damped):
             dq[0][:, i], dq[1][:, i], dq[2][:, i] = y[:, i], y_d[:, i], y_dd[:, i]
 
-    # the joints' constants as (n, 2) arrays: NumPy broadcasts a (2,) row over (n, 2) rows of two
-    # elements at a time, ten times slower than an operation on two (n, 2) arrays (same products)
-    eta = _per_sample(params.eta, tau.shape[0])
+    if engine == "compiled":  # steps 3 and 4 in one pass, the same operations
+        qm_ref, qm_ref_dot, tau_ffw = _kernel.motor_reference(sample.qa, dq, tau, p)
+        return FeedForward(qm_ref, qm_ref_dot, tau_ffw, dq, tau)
+    eta = np.asarray(params.eta)
     qm_ref = eta * (sample.qa[0] - dq[0])
     qm_ref_dot = eta * (sample.qa[1] - dq[1])
-    if engine == "compiled":
-        f_m = _kernel.motor_friction(qm_ref_dot, p)
-    else:
-        f_m = dynamics.motor_friction(qm_ref_dot, params)
-    jm_eta = _per_sample(np.asarray(params.jm) * np.asarray(params.eta), tau.shape[0])
-    tau_ffw = jm_eta * (sample.qa[2] - dq[2]) + tau / eta + f_m / eta
+    f_m = dynamics.motor_friction(qm_ref_dot, params)
+    tau_ffw = np.asarray(params.jm) * eta * (sample.qa[2] - dq[2]) + tau / eta + f_m / eta
     return FeedForward(qm_ref, qm_ref_dot, tau_ffw, dq, tau)

@@ -349,29 +349,25 @@ class Path:
         return Jet(c)
 
     def _inverse(self, P: Jet, t: np.ndarray, params: RobotParameters, engine: str) -> Jet:
-        """Arm-angle jet of a tcp jet: closed-form IK, then order by order ``J qa_k = P_k - ...``."""
-        reachable = _in_annulus(P.value, params)
-        if not reachable.all():
-            bad = int(np.argmin(reachable))
-            x, z = P.value[bad]
-            inner, outer = kinematics.reach(params)
-            raise PathError(
-                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point ({x:.4f}, {z:.4f}) m is "
-                f"out of reach: its distance {np.hypot(x, z):.4f} m from the base is outside "
-                f"[{inner:.4g}, {outer:.4g}] m"
-            )
-        qa0 = kinematics.inverse(P.value, params, self.elbow)
-        qa0 = _unwrap(qa0)  # continuous in time (atan2 wraps at +-pi)
-        manip = np.abs(np.cos(qa0[:, 1]))  # |det J| / (l1 l2)
-        if np.any(manip < _MIN_MANIPULABILITY):
-            bad = int(np.argmax(manip < _MIN_MANIPULABILITY))
-            raise PathError(
-                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point "
-                f"({P.value[bad, 0]:.4f}, {P.value[bad, 1]:.4f}) m is at a singular pose "
-                "(arm stretched or folded)"
-            )
+        """Arm-angle jet of a tcp jet: closed-form IK, then order by order ``J qa_k = P_k - ...``.
+
+        Compiled: both in one pass that checks the reach, the manipulability and the wrapping of
+        the angles on the way (:func:`flexarm._kernel.inverse_kinematics_taylor`; the angles
+        have kinematics.inverse's bits, their derivatives agree to round-off).
+        """
         if engine == "compiled":
-            return Jet(_kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *params.l))
+            c, unreachable, singular, wraps = _kernel.inverse_kinematics_taylor(
+                np.ascontiguousarray(P.c), *params.l, 1.0 if self.elbow == "up" else -1.0, _MIN_MANIPULABILITY)
+            self._check_reach(unreachable, P.value, t, params)
+            self._check_manipulability(singular, P.value, t)
+            if wraps:
+                c[..., 0] = np.unwrap(c[..., 0], axis=0)
+            return Jet(c)
+        reachable = _in_annulus(P.value, params)
+        self._check_reach(-1 if reachable.all() else int(np.argmin(reachable)), P.value, t, params)
+        qa0 = _unwrap(kinematics.inverse(P.value, params, self.elbow))  # continuous in time (atan2 wraps at +-pi)
+        singular = np.abs(np.cos(qa0[:, 1])) < _MIN_MANIPULABILITY  # |det J| / (l1 l2)
+        self._check_manipulability(int(np.argmax(singular)) if singular.any() else -1, P.value, t)
         J = kinematics.jacobian(qa0, params)
         c = np.zeros((t.size, 2, ORDER + 1))
         c[..., 0] = qa0
@@ -380,18 +376,41 @@ class Path:
             c[..., k] = np.linalg.solve(J, (P.c[..., k] - partial.c[..., k])[..., None])[..., 0]
         return Jet(c)
 
+    def _check_reach(self, bad: int, P: np.ndarray, t: np.ndarray, params: RobotParameters) -> None:
+        """PathError for the tcp point ``P[bad]`` out of reach (none if ``bad < 0``)."""
+        if bad < 0:
+            return
+        x, z = P[bad]
+        inner, outer = kinematics.reach(params)
+        raise PathError(
+            f"path {self.name}: at t = {t[bad]:.4f} s the tcp point ({x:.4f}, {z:.4f}) m is "
+            f"out of reach: its distance {np.hypot(x, z):.4f} m from the base is outside "
+            f"[{inner:.4g}, {outer:.4g}] m"
+        )
+
+    def _check_manipulability(self, bad: int, P: np.ndarray, t: np.ndarray) -> None:
+        """PathError for the tcp point ``P[bad]`` at a singular pose (none if ``bad < 0``)."""
+        if bad >= 0:
+            raise PathError(
+                f"path {self.name}: at t = {t[bad]:.4f} s the tcp point "
+                f"({P[bad, 0]:.4f}, {P[bad, 1]:.4f}) m is at a singular pose "
+                "(arm stretched or folded)"
+            )
+
     def _check_limits(self, sample: PathSample, limits: PathLimits) -> None:
         for k, limit, what, unit in (
             (1, limits.max_speed, "speed", "m/s"),
             (2, limits.max_acceleration, "acceleration", "m/s^2"),
         ):
-            mag = np.hypot(sample.P[k, :, 0], sample.P[k, :, 1])
-            if np.any(mag > limit):
-                i = int(np.argmax(mag > limit))
+            # squared magnitudes against the squared limit: a hypot per sample costs 15 ns
+            v = sample.P[k]
+            over = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] > limit * limit
+            if over.any():
+                i = int(np.argmax(over))
                 x, z = sample.P[0, i]
                 raise PathError(
                     f"path {self.name}: at t = {sample.t[i]:.4f} s, point ({x:.4f}, {z:.4f}) m, "
-                    f"the tcp {what} {mag[i]:.3g} {unit} exceeds the limit {limit:g} {unit}"
+                    f"the tcp {what} {math.hypot(*v[i]):.3g} {unit} exceeds the limit {limit:g} {unit}"
                 )
 
 
@@ -484,9 +503,11 @@ def _unwrap(qa: np.ndarray) -> np.ndarray:
 
 
 def _in_annulus(P: np.ndarray, params: RobotParameters) -> np.ndarray:
+    """Whether each tcp point ``P`` (..., 2) [m] is finite and within the reachable annulus
+    (squared distances against squared radii: no hypot per sample)."""
     inner, outer = kinematics.reach(params)
-    r = np.hypot(P[..., 0], P[..., 1])
-    return np.isfinite(r) & (r <= outer) & (r >= inner) & (r > 0)
+    r2 = P[..., 0] * P[..., 0] + P[..., 1] * P[..., 1]
+    return np.isfinite(r2) & (r2 <= outer * outer) & (r2 >= inner * inner) & (r2 > 0)
 
 
 def _points(points: Sequence[Sequence[float]], what: str) -> list[tuple[float, float]]:
