@@ -21,6 +21,7 @@ One function per section; each returns its Markdown lines and adds its README li
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import platform
@@ -294,6 +295,18 @@ def section_accuracy_dop853() -> list[str]:
 # -- speed ------------------------------------------------------------------------------------------------
 
 
+def minimal_loop_accuracy() -> tuple[float, tuple[int, float], tuple[int, float], list[int]]:
+    """On ideal x A-D against converged runs: the default's worst tcp error, the fewest uniform
+    sub-steps of the minimal loop (and its error) meeting the budget and matching the default,
+    and the counts above that which exceed the default's error again."""
+    ideal = ideal_runs()
+    default_error = max(tcp_error(tcp(prep, kernel_run(prep, prep.n_sub)()[0]), ref) for _, prep, ref in ideal)
+    n_match, err_match = fewest_plain_substeps(ideal, default_error)
+    # the plain loop's error is not monotone in the count (the speed reversals fall differently in its steps)
+    exceed = [m for m in range(n_match + 1, 2 * n_match + 1) if plain_error(ideal, m)[0] > default_error]
+    return default_error, fewest_plain_substeps(ideal, TCP_ACCURACY), (n_match, err_match), exceed
+
+
 def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     """The kernel against the minimal loop (per sub-step, and end to end at the same accuracy) and against solve_ivp.
 
@@ -301,12 +314,8 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     meets the 1 um budget on ideal x A-D against converged runs (the target's yardstick), and the fewest
     at which it matches the default's own worst error there (what the kernel's refinement buys).
     """
-    ideal = ideal_runs()
-    default_error = max(tcp_error(tcp(prep, kernel_run(prep, prep.n_sub)()[0]), ref) for _, prep, ref in ideal)
-    n_budget, err_budget = fewest_plain_substeps(ideal, TCP_ACCURACY)
-    n_match, err_match = fewest_plain_substeps(ideal, default_error)
-    # the plain loop's error is not monotone in the count (the speed reversals fall differently in its steps)
-    exceed = [m for m in range(n_match + 1, 2 * n_match + 1) if plain_error(ideal, m)[0] > default_error]
+    default_error, (n_budget, err_budget), (n_match, err_match), exceed = minimal_loop_accuracy()
+    gc.collect()  # the accuracy runs' records freed before the timing
     sc = flexarm.scenario("sim1", "A")
     prep = simulation.prepare(sc)
     n, samples = prep.n_sub, prep.sample.t.size
@@ -325,6 +334,11 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     # the calling thread's CPU time: every callable runs in this one thread, and on a shared machine
     # its time waiting for a core would otherwise count (equal to wall time on an idle machine)
     t = best_of(fns, rep, clock=time.thread_time)
+    # the 2x target's ratio from its two callables alone, interleaved: in the rounds of all seven,
+    # the five others take simulate's data out of the caches between its calls (1.84-1.87x there
+    # against 1.74-1.82x alone, 2026-12-21), which the minimal loop, with a few small arrays, hardly feels
+    pair = best_of({"simulate": fns["simulate"], "minimal": fns[f"minimal {n_budget}"]}, 2 * rep,
+                   clock=time.thread_time)
     steps = {name: samples * n + kernel_run(run_prep, n)()[1] * n * _kernel.REFINE
              for name, run_prep in (("kernel", prep), ("kernel, no effects", no_effects),
                                     ("kernel, ripple only", ripple_only), ("kernel, resolver only", resolver_only))}
@@ -335,10 +349,11 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     motion = sc.path.duration
     ms = {k: v * 1e3 for k, v in t.items()}
     budget = f"{TCP_ACCURACY * 1e6:g} um"
-    to_budget, to_match = t["simulate"] / t[f"minimal {n_budget}"], t["simulate"] / t[f"minimal {n_match}"]
-    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {ms['simulate']:.1f} ms of CPU time "
-                  f"(minimum of {rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
-                  f"at the {n_budget} sub-steps at which it meets {budget}, {ivp_full / t['simulate']:.0f}x less than "
+    to_budget, to_match = pair["simulate"] / pair["minimal"], t["simulate"] / t[f"minimal {n_match}"]
+    among_all = t["simulate"] / t[f"minimal {n_budget}"]
+    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {pair['simulate'] * 1e3:.1f} ms of CPU time "
+                  f"(minimum of {2 * rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
+                  f"at the {n_budget} sub-steps at which it meets {budget}, {ivp_full / pair['simulate']:.0f}x less than "
                   "a NumPy right-hand side integrated by `solve_ivp` between samples")
     return [
         f"## Closed loop, sim1 on path A ({motion:g} s of motion, {samples} samples, {n} RK4 sub-steps per "
@@ -376,8 +391,10 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         f"{per_step['kernel, ripple only'] / per_step['minimal']:.2f}x (its four harmonics of the motor angle at "
         f"every RK4 stage), the resolver ripple alone {per_step['kernel, resolver only'] / per_step['minimal']:.2f}x",
         f"- warm simulate / minimal loop at the same accuracy, {n_budget} sub-steps (the fewest at which it meets "
-        f"{budget}): **{to_budget:.2f}x** (target <= 2x); the whole of simulate (preparation, closed loop with the "
-        "effects, dataset) against the bare loop",
+        f"{budget}): **{to_budget:.2f}x** (target <= 2x; {pair['simulate'] * 1e3:.2f} against "
+        f"{pair['minimal'] * 1e3:.2f} ms, the two alone interleaved, min of {2 * rep}; {among_all:.2f}x within the "
+        "rounds of the table); the whole of simulate (preparation, closed loop with the effects, dataset) "
+        "against the bare loop",
         f"- warm simulate / minimal loop at the default's accuracy, {n_match} sub-steps: {to_match:.2f}x (the "
         "refinement where a friction switches buys accuracy the plain loop needs more sub-steps for)",
         f"- solve_ivp / simulate: {ivp_full / t['simulate']:.0f}x",
@@ -642,7 +659,8 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
 
     Wall times of the command (interpreter start and, for local, the worker pool included),
     serial and local interleaved `repeat` times, each into a new directory, after a first small
-    batch (the caches a user's second batch finds); the load average
+    batch (the caches a user's second batch finds), each pair followed by the same command with
+    one run (the part no scheduler can spread over the cores); the load average
     before and after, the machine being shared; and, separately, the local pool's start-up:
     `map_runs` of two trivial items with two processes (the pool forked, one item sent to the
     worker and back, the pool shut down).
@@ -658,6 +676,7 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
         subprocess.run([exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", "2", "--out",
                         os.path.join(tmp, "first"), "--scheduler", "serial"], check=True, capture_output=True,
                        env=first_run_env())
+        start = []  # the command with one run: what no scheduler can share among cores
         for i in range(repeat):
             for sched in times:
                 cmd = [exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", str(runs), "--seed", "1",
@@ -665,6 +684,10 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
                 t0 = time.perf_counter()
                 subprocess.run(cmd, check=True, capture_output=True)
                 times[sched].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            subprocess.run([exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", "1", "--seed", "1", "--out",
+                            os.path.join(tmp, f"one{i}"), "--scheduler", "serial"], check=True, capture_output=True)
+            start.append(time.perf_counter() - t0)
         digests = {open(os.path.join(tmp, f"{s}{i}", "summary.csv"), "rb").read()
                    for s in times for i in range(repeat)}
         dask_time, dask_startup, dask_summary = _batch_on_dask(exe, runs, tmp)
@@ -675,7 +698,7 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
         t0 = time.perf_counter()
         list(map_runs(abs, [0, 1], scheduler="local", workers=2))
         startup.append(time.perf_counter() - t0)
-    return {"times": times, "load": load, "identical": len(digests) == 1, "startup": min(startup),
+    return {"times": times, "load": load, "identical": len(digests) == 1, "startup": min(startup), "start": min(start),
             "ratios": [a / b for a, b in zip(times["serial"], times["local"])],
             "dask": dask_time, "dask_startup": dask_startup}
 
@@ -726,6 +749,8 @@ def section_batch(runs: int, readme: list[str]) -> list[str]:
     cores = os.cpu_count() or 1
     b = batch_speedup(runs, 3)
     ratio = min(b["times"]["serial"]) / min(b["times"]["local"])
+    serial = min(b["times"]["serial"])
+    amdahl = serial / (b["start"] + (serial - b["start"]) / cores)
     readme.append(f"- `flexarm batch` of {runs} runs of sim2 takes {min(b['times']['local']):.2f} s on the local "
                   f"scheduler, {ratio:.2f}x faster than serial, on {cores} cores")
     return [f"## Batch: `flexarm batch` of {runs} runs of sim2 on path A, serial against local", "",
@@ -735,6 +760,10 @@ def section_batch(runs: int, readme: list[str]) -> list[str]:
             f"{', '.join(f'{r:.2f}' for r in b['ratios'])}) on {cores} cores, interpreter start and worker start-up "
             "included (target >= 1.6x)",
             f"- start-up of the local pool (fork, one item to a worker and back, shut down): {b['startup'] * 1e3:.0f} ms",
+            f"- what no scheduler shares among the cores: the same command with one run takes {b['start']:.2f} s "
+            "(interpreter, imports, numba's first use with the scipy.linalg it imports, the study's checks, one run, "
+            f"the summary); with the other {runs - 1} runs' {min(b['times']['serial']) - b['start']:.2f} s spread "
+            f"perfectly over {cores} cores, Amdahl's bound is **{amdahl:.2f}x**",
             f"- for comparison, the same command on a Dask `LocalCluster` of {cores} worker processes given by its "
             f"address: {b['dask']:.2f} s ({min(b['times']['serial']) / b['dask']:.2f}x serial; once, after the pairs), "
             f"plus {b['dask_startup']:.2f} s to start the cluster; Dask serves clusters given by address, the "
