@@ -40,6 +40,7 @@ from scipy.integrate import solve_ivp
 
 import flexarm
 from flexarm import _kernel, accelerometer, dataset, dynamics, effects, kinematics, paths, simulation
+from flexarm._jet import Jet
 from flexarm.dataset import to_dataset
 from flexarm.controllers import Pid
 from flexarm.feedforward import feedforward, ode_substeps
@@ -408,7 +409,7 @@ def section_preparation(rep: int) -> list[str]:
     robot, ts, path = sc.complexity.apply(sc.ffw_robot), sc.ts, sc.path
     t = np.arange(path.sample(robot, ts).t.size) * ts
     P = path._jet(t)
-    qa0 = paths._unwrap(kinematics.inverse(P.value, robot))
+    qa = Jet(_kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), *robot.l, 1.0, paths._MIN_MANIPULABILITY)[0])
     sample = path.sample(robot, ts, limits=sc.limits)
     p = _kernel.pack_robot(robot)
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
@@ -426,10 +427,11 @@ def section_preparation(rep: int) -> list[str]:
         "prepare": lambda: simulation.prepare(sc),
         "path sampling": lambda: path.sample(robot, ts, limits=sc.limits),
         "  segments and time laws (Taylor coefficients of the tcp path; lines compiled)": lambda: path._jet(t),
-        "  closed-form inverse kinematics + unwrap": lambda: paths._unwrap(kinematics.inverse(P.value, robot)),
-        "  derivatives of the inverse kinematics (compiled)":
-            lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), qa0, *robot.l,
+        "  inverse kinematics and its Taylor orders, with the reach and singularity checks (compiled, one pass)":
+            lambda: _kernel.inverse_kinematics_taylor(np.ascontiguousarray(P.c), *robot.l, 1.0,
                                                       paths._MIN_MANIPULABILITY),
+        "  derivatives from the Taylor coefficients, tcp and arm angles (compiled)":
+            lambda: (qa.derivatives(), P.derivatives()),
         "feed-forward": lambda: feedforward(sample, robot, ts),
         "  arm torque and its derivatives (compiled)": lambda: _kernel.arm_torque_derivatives(sample.qa, p),
         f"  deflection ODE, with dq' and dq'' at the samples (compiled, {n_ode} RK4 steps per sample)":
@@ -443,7 +445,7 @@ def section_preparation(rep: int) -> list[str]:
     sim = best.pop("simulate")
     share = (best["path sampling"] + best["feed-forward"]) / sim
     rest = {  # the parts not timed alone, by difference
-        "path sampling": "  the rest, by difference: reachability, singularity and limit checks, derivative arrays",
+        "path sampling": "  the rest, by difference: the speed and acceleration limits, the calls",
         "feed-forward": "  the rest, by difference: packed parameters, static deflection",
     }
     lines = ["## Preparation: path sampling and feed-forward of sim1 on path A", "",
