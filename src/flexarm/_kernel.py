@@ -208,9 +208,12 @@ def pack_effects(ripple, resolver, chirp, force, t_end: float) -> np.ndarray:  #
 # -- the hot path works on values: the packed parameters, the state and its rate as tuples ------
 # (no reference counting, no memory traffic: the compiler keeps them in registers). The entry
 # points take arrays and convert them once (:func:`_values`). A sample's functions (_observe,
-# _plant_sample, _interval, _rk4_steps, _rk4_step, _rhs) are inlined into the loops that call
-# them: a call passes the packed parameters by value (86 floats copied), which took a fifth of
-# the closed loop's time at five calls per sample. The price is compile time (first use only).
+# _plant_sample, _interval, _rhs) are inlined into the loops that call them: a call passes the
+# packed parameters by value (86 floats copied), which took a fifth of the closed loop's time at
+# five calls per sample. The price is compile time (first use only): numba copies an inlined
+# function's IR at every call site and every level it is inlined through, so the nesting is
+# kept shallow and the plant interface's entry points share one compiled copy of a sample
+# (:func:`_plant_sample_called`).
 
 
 @njit(cache=True, inline="always")
@@ -512,60 +515,6 @@ def rhs(x: np.ndarray, tau_m: np.ndarray, t: float, force: bool, p: np.ndarray, 
 
 
 @njit(cache=True, inline="always")
-def _rk4_step(x, anchor, u1: float, u2: float, t: float, t_stop: float, chirp: float, k1,  # noqa: ANN001, ANN202
-              have_k1: bool, p, e):  # noqa: ANN001
-    """One classical RK4 step from t to t_stop; chirp = the chirp's sine at t.
-
-    ``k1`` is x' at (x, t) if ``have_k1``, else computed here. ``anchor``: :func:`_angles` of the
-    sample's state, from which every stage's sines and cosines are rotated. The tcp force is
-    decided at the step's midpoint (steps never straddle a switch). Returns the new state and
-    the chirp's sine at t_stop. (One call site of the inlined right-hand side: the stages are a loop;
-    inlined into :func:`_rk4_steps`.)
-    """
-    h = t_stop - t
-    tm = t + 0.5 * h
-    force = force_active(tm, e)
-    chirp_m = chirp_sine(tm, e)
-    chirp_1 = chirp_sine(t_stop, e)
-    k = acc = k1
-    for stage in range(0 if not have_k1 else 1, 4):
-        if stage == 0:
-            xs, c_s = x, chirp
-        else:
-            xs, c_s = _axpy(x, 0.5 * h if stage < 3 else h, k), (chirp_m if stage < 3 else chirp_1)
-        k = _rhs(xs, _angles_near(xs, anchor, p, e), u1, u2, c_s, force, p, e)
-        acc = k if stage == 0 else _axpy(acc, 2.0 if stage < 3 else 1.0, k)
-    return _axpy(x, h / 6.0, acc), chirp_1
-
-
-@njit(cache=True, inline="always")
-def _rk4_steps(x, anchor, u1: float, u2: float, t0: float, ts: float, n: int, chirp: float, k1, p, e):  # noqa: ANN001, ANN202
-    """n RK4 steps over [t0, t0 + ts] (step s from t0 + s h to t0 + (s + 1) h), split at force switches.
-
-    anchor = :func:`_angles` of x; k1 = x' at (x, t0) (the first stage of the first step);
-    chirp = the chirp's sine at t0. Returns the state at t0 + n h. One call site of the inlined
-    :func:`_rk4_step`: a step split by a switch takes two turns of the loop. (Inlined at its one
-    call site in :func:`_interval`.)
-    """
-    h = ts / n
-    have_k1 = True
-    s, t = 0, t0
-    while s < n:
-        t_stop = t0 + (s + 1) * h
-        stop = t_stop
-        if e[FORCE_ON] != 0.0:
-            for switch in (e[T_ON], e[T_OFF]):
-                if t < switch < stop:
-                    stop = switch
-        x, chirp = _rk4_step(x, anchor, u1, u2, t, stop, chirp, k1, have_k1, p, e)
-        have_k1 = False
-        if stop == t_stop:
-            s += 1
-        t = stop
-    return x
-
-
-@njit(cache=True, inline="always")
 def friction_switched(x_start, x_end, p) -> bool:  # noqa: ANN001
     """Whether a motor's Coulomb friction switched between two states (:data:`FRICTION_SWITCH`)."""
     for i in range(2):
@@ -580,12 +529,45 @@ def friction_switched(x_start, x_end, p) -> bool:  # noqa: ANN001
 def _interval(x, trig, u1: float, u2: float, t0: float, ts: float, n_sub: int, chirp: float, k1, p, e):  # noqa: ANN001, ANN202
     """:func:`rk4_interval` on values: trig = :func:`_angles` of x, k1 = x' at (x, t0), chirp = its sine at t0.
 
-    Returns the state at t0 + ts and whether the interval was refined. A loop of at most two
-    turns (``n_sub`` steps, then ``REFINE * n_sub``), so that :func:`_rk4_steps` has one call site.
+    Returns the state at t0 + ts and whether the interval was refined. Three loops in one
+    function: the refinement (at most two turns: ``n_sub`` steps, then ``REFINE * n_sub``), the
+    RK4 steps over the sample (step s from t0 + s h to t0 + (s + 1) h; a step split by a tcp-force
+    switch takes two turns), the stages of a step (one call site of the inlined right-hand side).
+    Not three functions: numba copies an inlined callee's whole IR at every level it is inlined
+    through (merging the three cut closed_loop's first compile from 74 s to 60 s of CPU).
     """
     m = n_sub
     while True:
-        x_end = _rk4_steps(x, trig, u1, u2, t0, ts, m, chirp, k1, p, e)
+        h = ts / m
+        x_end, chirp_0, have_k1 = x, chirp, True
+        s, t = 0, t0
+        while s < m:
+            t_stop = t0 + (s + 1) * h
+            stop = t_stop
+            if e[FORCE_ON] != 0.0:
+                for switch in (e[T_ON], e[T_OFF]):
+                    if t < switch < stop:
+                        stop = switch
+            # one classical RK4 step from t to stop, chirp_0 = the chirp's sine at t: the tcp force
+            # decided at the step's midpoint (steps never straddle a switch), every stage's sines
+            # and cosines rotated from the sample's (trig), k1 the first stage of the first step
+            hs = stop - t
+            tm = t + 0.5 * hs
+            force = force_active(tm, e)
+            chirp_m = chirp_sine(tm, e)
+            chirp_1 = chirp_sine(stop, e)
+            k = acc = k1
+            for stage in range(0 if not have_k1 else 1, 4):
+                if stage == 0:
+                    xs, c_s = x_end, chirp_0
+                else:
+                    xs, c_s = _axpy(x_end, 0.5 * hs if stage < 3 else hs, k), (chirp_m if stage < 3 else chirp_1)
+                k = _rhs(xs, _angles_near(xs, trig, p, e), u1, u2, c_s, force, p, e)
+                acc = k if stage == 0 else _axpy(acc, 2.0 if stage < 3 else 1.0, k)
+            x_end, chirp_0, have_k1 = _axpy(x_end, hs / 6.0, acc), chirp_1, False
+            if stop == t_stop:
+                s += 1
+            t = stop
         if m != n_sub or not friction_switched(x, x_end, p):
             return x_end, m != n_sub
         m = n_sub * REFINE
@@ -678,10 +660,21 @@ def plant_sample(x: np.ndarray, tau_m: np.ndarray, k: int, ts: float, n_sub: int
     (:func:`closed_loop`) runs the same code on values.
     """
     pt, et = _values(p, e)
-    x_next, refined = _plant_sample(to_fixed_tuple(x, 8), tau_m[0], tau_m[1], k, ts, n_sub, pt, et, out)
+    x_next, refined = _plant_sample_called(to_fixed_tuple(x, 8), tau_m[0], tau_m[1], k, ts, n_sub, pt, et, out)
     for j in range(8):
         x[j] = x_next[j]
     return refined
+
+
+@njit(cache=True)
+def _plant_sample_called(x, u1: float, u2: float, k: int, ts: float, n_sub: int, p, e, out: np.ndarray):  # noqa: ANN001, ANN202
+    """:func:`_plant_sample` compiled once, as a function of its own, for the plant interface.
+
+    :func:`plant_sample` and :func:`plant` call it, so that the sample's integration is compiled
+    once for both (each inlined copy took a minute or more); the built-in loop inlines
+    :func:`_plant_sample` instead. The call per sample is lost in the caller's Python per sample.
+    """
+    return _plant_sample(x, u1, u2, k, ts, n_sub, p, e, out)
 
 
 @njit(cache=True, inline="always")
@@ -897,18 +890,15 @@ def plant(x: np.ndarray, tau_m: np.ndarray, ts: float, n_sub: int, p: np.ndarray
     """
     pt, et = _values(p, e)
     xt = to_fixed_tuple(x, 8)
-    n = out.shape[1]
-    status = _measure(xt, 0, ts, noise, pt, et, s, out, meas)
-    yield status
-    k = 0
-    while status == OK and k < n:
-        xt, _ = _plant_sample(xt, tau_m[0], tau_m[1], k, ts, n_sub, pt, et, out)
+    for k in range(out.shape[1]):  # one call site of _measure, k an int64 (no literal 0: one signature)
+        status = _measure(xt, k, ts, noise, pt, et, s, out, meas)
+        yield status
+        if status != OK:
+            return
+        xt, _ = _plant_sample_called(xt, tau_m[0], tau_m[1], k, ts, n_sub, pt, et, out)
         for j in range(8):
             x[j] = xt[j]
-        k += 1
-        if k < n:
-            status = _measure(xt, k, ts, noise, pt, et, s, out, meas)
-        yield status
+    yield OK
 
 
 # -- the feed-forward's deflection ODE -----------------------------------------------------------
