@@ -1196,7 +1196,9 @@ def _filter_dynamics(x: np.ndarray, tau_m: np.ndarray, nd: int, idm: int, p: np.
     if idm >= 0:
         u[0] += x[idm]
         u[1] += x[idm + 1]
-    rhs(x, u, 0.0, False, p, e, xd)
+    # no tcp force in the filter's effects: False, but computed, not the literal (a literal
+    # argument compiles rhs for a signature of its own, beside the one of rhs's other callers)
+    rhs(x, u, 0.0, force_active(0.0, e), p, e, xd)
     for j in range(8, nd):
         xd[j] = 0.0
 

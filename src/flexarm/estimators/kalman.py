@@ -318,6 +318,18 @@ class FilterResult:
         return 0.5 * (float(np.sum(self.white**2)) + self.logdet)
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """``a`` (n, 2) as a C-contiguous, read-only float view (a copy only if it is not C-contiguous float).
+
+    The filter's record inputs always have the same array type, so that the compiled filter has
+    one signature whether an input comes frozen (:func:`~flexarm.estimators.estimator_input`) or
+    writable (an edited one): a second would compile for seconds.
+    """
+    view = np.ascontiguousarray(a, dtype=float).view()
+    view.flags.writeable = False
+    return view
+
+
 def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | None = None, *,
                model: RobotParameters | None = None, x0: np.ndarray | None = None,
                covariance: bool = False, smooth: bool = False, score_jacobian: np.ndarray | None = None,
@@ -396,8 +408,8 @@ def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | No
         if jw.ndim != 3 or jw.shape[:2] != (inp.n, 4):
             raise EstimatorError(f"{name}: score_jacobian must have shape ({inp.n}, 4, p), got {jw.shape}")
     xs, xps, Ps, Pps, Phis, white, logdet, k_fail, score_cov = _kernel.filter_pass(
-        _kernel.pack_robot(model), np.zeros(_kernel.N_EFFECTS), settings, np.ascontiguousarray(inp.qm_meas),
-        np.ascontiguousarray(inp.acc_meas), np.ascontiguousarray(inp.tau_m), x0, p0, inp.ts,
+        _kernel.pack_robot(model), np.zeros(_kernel.N_EFFECTS), settings, _readonly(inp.qm_meas),
+        _readonly(inp.acc_meas), _readonly(inp.tau_m), x0, p0, inp.ts,
         substeps(inp.ts, model), idm, ib, im, ir, covariance or smooth, jw,
     )
     if k_fail < inp.n:
