@@ -21,6 +21,7 @@ One function per section; each returns its Markdown lines and adds its README li
 from __future__ import annotations
 
 import argparse
+import ctypes
 import gc
 import math
 import os
@@ -352,7 +353,7 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     budget = f"{TCP_ACCURACY * 1e6:g} um"
     to_budget, to_match = pair["simulate"] / pair["minimal"], t["simulate"] / t[f"minimal {n_match}"]
     among_all = t["simulate"] / t[f"minimal {n_budget}"]
-    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {pair['simulate'] * 1e3:.1f} ms of CPU time "
+    readme.append(f"- a warm `simulate(sim1, A)` ({motion:g} s of motion) takes {pair['simulate'] * 1e3:.2f} ms of CPU time "
                   f"(minimum of {2 * rep}), {to_budget:.2f} times a minimal compiled RK4 loop of the same robot and PID (no effects) "
                   f"at the {n_budget} sub-steps at which it meets {budget}, {ivp_full / pair['simulate']:.0f}x less than "
                   "a NumPy right-hand side integrated by `solve_ivp` between samples")
@@ -398,7 +399,7 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
         "against the bare loop",
         f"- warm simulate / minimal loop at the default's accuracy, {n_match} sub-steps: {to_match:.2f}x (the "
         "refinement where a friction switches buys accuracy the plain loop needs more sub-steps for)",
-        f"- solve_ivp / simulate: {ivp_full / t['simulate']:.0f}x",
+        f"- solve_ivp / simulate: {ivp_full / pair['simulate']:.0f}x",
         "",
     ]
 
@@ -1080,6 +1081,24 @@ def section_ilc(readme: list[str], seeds: tuple[int, ...] = ILC_SEEDS) -> list[s
     return lines
 
 
+#: glibc's mallopt parameters and the values the timing sections run with: freed heap memory
+#: is kept in the process instead of handed back to the kernel. With glibc's defaults, a warm
+#: simulate in a process holding three other prepared runs faulted ~470 pages back in per call
+#: (8.52 against 7.32 ms with nothing else alive; with these settings 7.39 ms, 13 faults;
+#: 2026-12-22), so a section's timings depended on what the sections before it left alive.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_KEEP_FREED = {_M_TRIM_THRESHOLD: 256 * 2**20, _M_MMAP_THRESHOLD: 32 * 2**20}  # 32 MiB: glibc's largest
+
+
+def keep_freed_memory() -> bool:
+    """Turn glibc's heap trimming off in this process (:data:`_KEEP_FREED`); False where not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    return all(libc.mallopt(param, value) == 1 for param, value in _KEEP_FREED.items())
+
+
 def machine() -> str:
     cpu = "unknown CPU"
     try:
@@ -1151,10 +1170,21 @@ def main() -> None:
         print("\n".join(only[args.only]() + ["README:"] + readme), flush=True)
         return
     flexarm.simulate(flexarm.scenario("sim1", "A"))  # compile / load the cache
+    kept = keep_freed_memory()
     command = f"python benchmarks/run.py{' --quick' if args.quick else ''}"
     lines = ["# flexarm benchmarks", "", f"Machine: {machine()}.",
              f"Last run: {time.strftime('%Y-%m-%d %H:%M')}, `{command}`. Each section says when it was measured "
-             "and the machine's load then (the machine is shared).", ""]
+             "and the machine's load then (the machine is shared).",
+             "",
+             ("The timings in this process run with glibc's heap trimming off (`mallopt`, benchmarks/run.py "
+              "`keep_freed_memory`): with its defaults, a warm simulate in a process holding other large arrays "
+              "hands freed memory back to the kernel and faults it in again on the next call (~470 page faults, "
+              "16 % slower, measured with three other prepared runs alive), so a section's figures would depend on "
+              "what the sections before it keep. A long study in one process of your own can do the same with "
+              "`MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=268435456` in the environment (both: "
+              "either alone turns off glibc's adaptive threshold, and large arrays are mapped afresh every time)." if kept else
+              "glibc's heap trimming could not be turned off here: a section's timings may depend on what the "
+              "sections before it keep alive."), ""]
     readme = [f"Measured by `{command}` on {time.strftime('%Y-%m-%d')}, {machine()}; the details, with the "
               "date and load of each, are in [benchmarks/RESULTS.md](benchmarks/RESULTS.md):", ""]
     print("\n".join(lines), flush=True)
