@@ -336,9 +336,8 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     # the calling thread's CPU time: every callable runs in this one thread, and on a shared machine
     # its time waiting for a core would otherwise count (equal to wall time on an idle machine)
     t = best_of(fns, rep, clock=time.thread_time)
-    # the 2x target's ratio from its two callables alone, interleaved: in the rounds of all seven,
-    # the five others take simulate's data out of the caches between its calls (1.84-1.87x there
-    # against 1.74-1.82x alone, 2026-12-21), which the minimal loop, with a few small arrays, hardly feels
+    # the 2x target's ratio from its two callables alone, interleaved; within the rounds of all
+    # seven it read a few per cent higher (1.83x against 1.79x, 2026-12-22; both are reported)
     pair = best_of({"simulate": fns["simulate"], "minimal": fns[f"minimal {n_budget}"]}, 2 * rep,
                    clock=time.thread_time)
     steps = {name: samples * n + kernel_run(run_prep, n)()[1] * n * _kernel.REFINE
