@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import gc
 import math
 import os
 import platform
@@ -317,7 +316,6 @@ def section_closed_loop(rep: int, quick: bool, readme: list[str]) -> list[str]:
     at which it matches the default's own worst error there (what the kernel's refinement buys).
     """
     default_error, (n_budget, err_budget), (n_match, err_match), exceed = minimal_loop_accuracy()
-    gc.collect()  # the accuracy runs' records freed before the timing
     sc = flexarm.scenario("sim1", "A")
     prep = simulation.prepare(sc)
     n, samples = prep.n_sub, prep.sample.t.size
