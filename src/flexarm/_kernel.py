@@ -139,21 +139,30 @@ OK, NON_FINITE, DEFLECTION = 0, 1, 2
 
 def pack_robot(robot: RobotParameters, gains: ControllerParameters | None = None) -> np.ndarray:
     """The robot and controller parameters in the kernel's layout (gains zero if None)."""
-    p = np.zeros((N_ROBOT, 2))
+    # one array from the rows, the derived rows in Python floats with the operations
+    # dynamics._spring_constants does in NumPy (the same bits): 12 us against 29 us filling an
+    # array row by row (three packs per run)
+    rows: list[tuple[float, float]] = [(0.0, 0.0)] * N_ROBOT
     for row, name in (
         (ETA, "eta"), (JM, "jm"), (K_LOW, "k_low"), (K_HIGH, "k_high"), (PSI, "psi"), (D, "d"),
         (F_D, "f_d"), (F_C, "f_c"), (MU_K, "mu_k"), (BETA, "beta"), (ALPHA, "alpha"), (L, "l"),
     ):
-        p[row] = getattr(robot, name)
+        rows[row] = getattr(robot, name)
     if gains is not None:
-        p[KP], p[KI], p[KD] = gains.Kp, gains.Ki, gains.Kd
-    p[K3] = (p[K_HIGH] - p[K_LOW]) / (3.0 * p[PSI] ** 2)
-    p[M0] = p[K_LOW] * p[PSI] + p[K3] * p[PSI] ** 3
+        rows[KP], rows[KI], rows[KD] = gains.Kp, gains.Ki, gains.Kd
+    k3, m0, inv_inertia = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+    for i in range(2):
+        k_low, k_high, psi = float(robot.k_low[i]), float(robot.k_high[i]), float(robot.psi[i])
+        k3[i] = (k_high - k_low) / (3.0 * (psi * psi))
+        m0[i] = k_low * psi + k3[i] * psi**3
+        eta = float(robot.eta[i])
+        inv_inertia[i] = 1.0 / (float(robot.jm[i]) * (eta * eta))
+    rows[K3], rows[M0], rows[INV_INERTIA] = tuple(k3), tuple(m0), tuple(inv_inertia)
     (m1, m2), (xi1, xi2), (j1, j2), l1, g = robot.m, robot.xi, robot.j, robot.l[0], robot.g
-    p[ARM] = (j1 + m1 * xi1**2 + j2 + m2 * (l1**2 + xi2**2), m2 * l1 * xi2)
-    p[ARM + 1] = (j2 + m2 * xi2**2, g * m2 * xi2)
-    p[ARM + 2] = (g * (m1 * xi1 + m2 * l1), 0.0)
-    p[INV_INERTIA] = 1.0 / (p[JM] * p[ETA] ** 2)
+    rows[ARM] = (j1 + m1 * xi1**2 + j2 + m2 * (l1**2 + xi2**2), m2 * l1 * xi2)
+    rows[ARM + 1] = (j2 + m2 * xi2**2, g * m2 * xi2)
+    rows[ARM + 2] = (g * (m1 * xi1 + m2 * l1), 0.0)
+    p = np.array(rows, dtype=float)
     return p
 
 
