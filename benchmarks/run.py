@@ -411,7 +411,6 @@ def section_preparation(rep: int) -> list[str]:
     sample = path.sample(robot, ts, limits=sc.limits)
     p = _kernel.pack_robot(robot)
     tau = _kernel.arm_torque_derivatives(np.ascontiguousarray(sample.qa), p)
-    dq0 = dynamics.tau_s_inverse(-tau[0][0], robot)
     ff = feedforward(sample, robot, ts)
     n_ode = ode_substeps(ts, robot)
 
@@ -432,8 +431,8 @@ def section_preparation(rep: int) -> list[str]:
             lambda: (qa.derivatives(), P.derivatives()),
         "feed-forward": lambda: feedforward(sample, robot, ts),
         "  arm torque and its derivatives (compiled)": lambda: _kernel.arm_torque_derivatives(sample.qa, p),
-        f"  deflection ODE, with dq' and dq'' at the samples (compiled, {n_ode} RK4 steps per sample)":
-            lambda: _kernel.deflection_ode(tau[0], tau[1], dq0, p, ts, n_ode),
+        f"  deflection ODE from the static deflection, with dq' and dq'' at the samples (compiled, {n_ode} RK4 steps per sample)":
+            lambda: _kernel.deflection_ode(tau[0], tau[1], p, ts, n_ode),
         "  motor reference and torque, with the motor friction (compiled)":
             lambda: _kernel.motor_reference(sample.qa, ff.dq, tau[0], p),
         "noise streams, initial state, sub-step rule": streams_and_state,
@@ -444,7 +443,7 @@ def section_preparation(rep: int) -> list[str]:
     share = (best["path sampling"] + best["feed-forward"]) / sim
     rest = {  # the parts not timed alone, by difference
         "path sampling": "  the rest, by difference: the speed and acceleration limits, the calls",
-        "feed-forward": "  the rest, by difference: packed parameters, static deflection",
+        "feed-forward": "  the rest, by difference: packed parameters, the calls",
     }
     lines = ["## Preparation: path sampling and feed-forward of sim1 on path A", "",
              f"| part | time (min of {rep}) | share of a warm simulate ({sim * 1e3:.1f} ms) |", "|---|---|---|"]

@@ -186,6 +186,20 @@ def test_spring_is_tau_s(robot, dq):
         assert abs(_kernel.spring(dq[i], pt, i) - expected) <= 1e-12 * (abs(expected) + 1.0)
 
 
+# spring torques from round-off to far beyond the cubic branch, both signs
+signed_torques = st.tuples(st.floats(-300.0, 9.0), st.sampled_from([1.0, -1.0])).map(lambda t: t[1] * 10.0**t[0])
+
+
+@settings(max_examples=150, deadline=None)
+@given(robot=st.one_of(robots(), st.just(P0.replace(k_low=P0.k_high))), tau=st.one_of(signed_torques, st.just(0.0)))
+def test_spring_inverse_is_tau_s_inverse(robot, tau):
+    """The static deflection the feed-forward's ODE starts from has dynamics.tau_s_inverse's bits
+    (the linear spring included, k3 = 0)."""
+    p = _kernel.pack_robot(robot)
+    for i in range(2):
+        assert _kernel.spring_inverse(tau, p, i) == dynamics.tau_s_inverse(tau, robot, joint=i + 1)
+
+
 # motor speeds across the friction's regimes: around zero, the Coulomb saturation (alpha w ~ 20)
 # and the Stribeck cut-off (beta w ~ 40), and fast
 speeds = st.one_of(st.floats(-0.05, 0.05), st.floats(-1.0, 1.0), st.floats(-200.0, 200.0), st.floats(-1000.0, 1000.0))

@@ -271,6 +271,27 @@ def _spring_slope(dq: float, k_low: float, k3: float, psi: float, k_high: float)
 
 
 @njit(cache=True, inline="always")
+def _spring_inverse(tau: float, k_low: float, k3: float, psi: float, m0: float, k_high: float) -> float:
+    """``dq`` with ``tau_s(dq) = tau`` (dynamics.tau_s_inverse, its operations in its order)."""
+    a = abs(tau)
+    if a > m0:
+        return math.copysign(psi + (a - m0) / k_high, tau)
+    if k3 > 0:
+        p = k_low / k3
+        r = math.sqrt(p / 3.0)
+        cubic = 2.0 * r * math.sinh(math.asinh(1.5 * tau / (k3 * r * p)) / 3.0)
+    else:
+        cubic = tau / k_low
+    return cubic - (k_low * cubic + k3 * cubic**3.0 - tau) / (k_low + 3.0 * k3 * (cubic * cubic))
+
+
+@njit(cache=True)
+def spring_inverse(tau: float, p: np.ndarray, i: int) -> float:
+    """:func:`flexarm.dynamics.tau_s_inverse` of joint ``i`` (0 or 1) of the packed robot ``p``, compiled."""
+    return _spring_inverse(tau, p[K_LOW, i], p[K3, i], p[PSI, i], p[M0, i], p[K_HIGH, i])
+
+
+@njit(cache=True, inline="always")
 def spring(dq: float, p, i: int) -> float:  # noqa: ANN001
     """tau_s of joint i (dynamics.tau_s)."""
     return _spring(dq, _at(p, K_LOW, i), _at(p, K3, i), _at(p, PSI, i), _at(p, M0, i), _at(p, K_HIGH, i))
@@ -914,11 +935,38 @@ def plant(x: np.ndarray, tau_m: np.ndarray, ts: float, n_sub: int, p: np.ndarray
 # -- the feed-forward's deflection ODE -----------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _deflection_rate(x: float, f: float, a: float, b: float, psi: float, m0: float, k_high: float) -> float:
+    """``(-tau_arm - tau_s(x)) / d`` with ``f = -tau_arm / d`` and the spring's constants divided by
+    ``d`` (``a = k_low / d``, ``b = k3 / d``, ``m0``, ``k_high`` likewise).
+
+    An RK4 step is one chain of four of these, so the cubic is ``(b x) x^2 + a x``, two
+    multiplications deep, and 1/d is in the constants: written as tau_s is, then times 1/d, the
+    deflection ODE of sim1 on A took 0.67 ms instead of 0.59 ms (2026-12-22; equal to round-off).
+    """
+    ax = abs(x)
+    if ax <= psi:
+        return f - ((b * x) * (x * x) + a * x)
+    return f - math.copysign(m0 + k_high * (ax - psi), x)
+
+
+@njit(cache=True, inline="always")
+def _deflection_step(y: float, f0: float, fm: float, f1: float, a: float, b: float, psi: float,
+                     m0: float, k_high: float, h: float) -> float:
+    """One RK4 step of length ``h`` of ``dq' = f(t) - tau_s(dq) / d``, ``f`` at its start, middle and end."""
+    g1 = _deflection_rate(y, f0, a, b, psi, m0, k_high)
+    g2 = _deflection_rate(y + 0.5 * h * g1, fm, a, b, psi, m0, k_high)
+    g3 = _deflection_rate(y + 0.5 * h * g2, fm, a, b, psi, m0, k_high)
+    partial = y + h / 6.0 * (g1 + 2.0 * g2 + 2.0 * g3)
+    g4 = _deflection_rate(y + h * g3, f1, a, b, psi, m0, k_high)
+    return partial + h / 6.0 * g4
+
+
 @njit(cache=True, nogil=True)
-def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.ndarray,
-                   ts: float, n_sub: int):  # noqa: ANN201
+def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, p: np.ndarray, ts: float, n_sub: int):  # noqa: ANN201
     """Integrate the feed-forward's deflection ODE ``d dq' = -tau_arm - tau_s(dq)`` per damped joint.
 
+    It starts from the static deflection, ``tau_s(dq) = -tau_arm`` at the first sample.
     ``tau_arm`` between samples is the cubic Hermite interpolant of its values and rates at the
     samples (exact to O(h^4)); each sample period takes ``n_sub`` RK4 steps. At the samples,
     ``dq'`` from the ODE and ``dq'' = -(tau_arm' + tau_s'(dq) dq') / d`` from differentiating it
@@ -944,37 +992,39 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
         basis[j, 1] = u3 - 2 * u2 + u
         basis[j, 2] = -2 * u3 + 3 * u2
         basis[j, 3] = u3 - u2
-    # both joints in one loop (independent chains the processor overlaps); 1/d instead of / d
+    # the two joints side by side in scalars (independent chains the processor overlaps); an
+    # undamped joint's constants are zero, so its rate is zero and it stays at 0 (not recorded)
     inv_d, y = np.zeros(2), np.zeros(2)
-    sp = np.empty((5, 2))  # the springs' constants: k_low, k3, psi, m0, k_high
+    sp = np.zeros((5, 2))  # the springs' constants over d: k_low / d, k3 / d, psi, m0 / d, k_high / d
     for i in range(2):
-        sp[0, i], sp[1, i], sp[2, i] = _at(pt, K_LOW, i), _at(pt, K3, i), _at(pt, PSI, i)
-        sp[3, i], sp[4, i] = _at(pt, M0, i), _at(pt, K_HIGH, i)
         d = _at(pt, D, i)
         if d > 0.0:  # undamped: the algebraic inverse applies (feedforward.py)
             inv_d[i] = 1.0 / d
-            y[i] = dq0[i]
+            sp[0, i], sp[1, i], sp[2, i] = _at(pt, K_LOW, i) / d, _at(pt, K3, i) / d, _at(pt, PSI, i)
+            sp[3, i], sp[4, i] = _at(pt, M0, i) / d, _at(pt, K_HIGH, i) / d
+            y[i] = _spring_inverse(-tau[0, i], _at(pt, K_LOW, i), _at(pt, K3, i), _at(pt, PSI, i),
+                                   _at(pt, M0, i), _at(pt, K_HIGH, i))
             dq[0, i] = y[i]
             dq_dot[0, i] = (-tau[0, i] - spring(y[i], pt, i)) * inv_d[i]
+    a1, b1, psi1, m01, kh1 = sp[0, 0], sp[1, 0], sp[2, 0], sp[3, 0], sp[4, 0]
+    a2, b2, psi2, m02, kh2 = sp[0, 1], sp[1, 1], sp[2, 1], sp[3, 1], sp[4, 1]
+    r1, r2 = inv_d[0], inv_d[1]
+    y1, y2 = y[0], y[1]
+    f = np.empty((2 * n_sub + 1, 2))  # -tau_arm / d at the sample period's stage times
     for k in range(n - 1):
+        # Hermite in the ends' values and rates (times ts)
+        v01, v11 = -tau[k, 0] * r1, -tau[k + 1, 0] * r1
+        w01, w11 = -tau_dot[k, 0] * (ts * r1), -tau_dot[k + 1, 0] * (ts * r1)
+        v02, v12 = -tau[k, 1] * r2, -tau[k + 1, 1] * r2
+        w02, w12 = -tau_dot[k, 1] * (ts * r2), -tau_dot[k + 1, 1] * (ts * r2)
+        for j in range(2 * n_sub + 1):
+            f[j, 0] = basis[j, 0] * v01 + basis[j, 1] * w01 + basis[j, 2] * v11 + basis[j, 3] * w11
+            f[j, 1] = basis[j, 0] * v02 + basis[j, 1] * w02 + basis[j, 2] * v12 + basis[j, 3] * w12
         for s in range(n_sub):
-            j0, jm, j1 = 2 * s, 2 * s + 1, 2 * s + 2
-            for i in range(2):
-                r = inv_d[i]
-                if r == 0.0:
-                    continue
-                kl, k3, psi, m0, kh = sp[0, i], sp[1, i], sp[2, i], sp[3, i], sp[4, i]
-                y0, y1 = tau[k, i], tau[k + 1, i]
-                m0_, m1_ = tau_dot[k, i] * ts, tau_dot[k + 1, i] * ts
-                f0 = basis[j0, 0] * y0 + basis[j0, 1] * m0_ + basis[j0, 2] * y1 + basis[j0, 3] * m1_
-                fm = basis[jm, 0] * y0 + basis[jm, 1] * m0_ + basis[jm, 2] * y1 + basis[jm, 3] * m1_
-                f1 = basis[j1, 0] * y0 + basis[j1, 1] * m0_ + basis[j1, 2] * y1 + basis[j1, 3] * m1_
-                yi = y[i]
-                g1 = (-f0 - _spring(yi, kl, k3, psi, m0, kh)) * r
-                g2 = (-fm - _spring(yi + 0.5 * h * g1, kl, k3, psi, m0, kh)) * r
-                g3 = (-fm - _spring(yi + 0.5 * h * g2, kl, k3, psi, m0, kh)) * r
-                g4 = (-f1 - _spring(yi + h * g3, kl, k3, psi, m0, kh)) * r
-                y[i] = yi + h / 6.0 * (g1 + 2.0 * g2 + 2.0 * g3 + g4)
+            j = 2 * s
+            y1 = _deflection_step(y1, f[j, 0], f[j + 1, 0], f[j + 2, 0], a1, b1, psi1, m01, kh1, h)
+            y2 = _deflection_step(y2, f[j, 1], f[j + 1, 1], f[j + 2, 1], a2, b2, psi2, m02, kh2, h)
+        y[0], y[1] = y1, y2
         for i in range(2):
             if inv_d[i] != 0.0:
                 dq[k + 1, i] = y[i]
@@ -983,7 +1033,7 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, dq0: np.ndarray, p: np.
         if inv_d[i] != 0.0:
             d = _at(pt, D, i)
             for k in range(n):
-                slope = _spring_slope(dq[k, i], sp[0, i], sp[1, i], sp[2, i], sp[4, i])
+                slope = _spring_slope(dq[k, i], _at(pt, K_LOW, i), _at(pt, K3, i), _at(pt, PSI, i), _at(pt, K_HIGH, i))
                 dq_ddot[k, i] = (-tau_dot[k, i] - slope * dq_dot[k, i]) / d
     return out
 

@@ -100,8 +100,7 @@ def feedforward(
 
     damped = np.asarray(params.d) > 0.0
     if damped.any():
-        dq0 = dynamics.tau_s_inverse(-tau[0], params)
-        dq = _kernel.deflection_ode(tau, tau_d, dq0, p, ts, ode_substeps(ts, params))  # the undamped columns zero
+        dq = _kernel.deflection_ode(tau, tau_d, p, ts, ode_substeps(ts, params))  # the undamped columns zero
     else:
         dq = np.empty((3,) + tau.shape)
     if not damped.all():
