@@ -746,14 +746,15 @@ def update_readme(lines: list[str]) -> None:
 def section_batch(runs: int, readme: list[str]) -> list[str]:
     """`flexarm batch`: serial against local, as a user runs it."""
     cores = os.cpu_count() or 1
-    b = batch_speedup(runs, 3)
+    repeat = 5  # the machine is shared: a pair of commands of 2-3 s is often slowed by 10-50 %
+    b = batch_speedup(runs, repeat)
     ratio = min(b["times"]["serial"]) / min(b["times"]["local"])
     serial = min(b["times"]["serial"])
     amdahl = serial / (b["start"] + (serial - b["start"]) / cores)
     readme.append(f"- `flexarm batch` of {runs} runs of sim2 takes {min(b['times']['local']):.2f} s on the local "
                   f"scheduler, {ratio:.2f}x faster than serial, on {cores} cores")
     return [f"## Batch: `flexarm batch` of {runs} runs of sim2 on path A, serial against local", "",
-            "| scheduler | wall time of the command (min / median of 3, interleaved) |", "|---|---|",
+            f"| scheduler | wall time of the command (min / median of {repeat}, interleaved) |", "|---|---|",
             *[f"| {name} | {min(t):.2f} / {statistics.median(t):.2f} s |" for name, t in b["times"].items()], "",
             f"- local / serial: **{ratio:.2f}x** faster (ratio of the minima; pairwise "
             f"{', '.join(f'{r:.2f}' for r in b['ratios'])}) on {cores} cores, interpreter start and worker start-up "
