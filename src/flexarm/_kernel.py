@@ -941,8 +941,9 @@ def _deflection_rate(x: float, f: float, a: float, b: float, psi: float, m0: flo
     ``d`` (``a = k_low / d``, ``b = k3 / d``, ``m0``, ``k_high`` likewise).
 
     An RK4 step is one chain of four of these, so the cubic is ``(b x) x^2 + a x``, two
-    multiplications deep, and 1/d is in the constants: written as tau_s is, then times 1/d, the
-    deflection ODE of sim1 on A took 0.67 ms instead of 0.59 ms (2026-12-22; equal to round-off).
+    multiplications deep, and 1/d is in the constants (written as tau_s is, then times 1/d, the
+    chain is longer; with the joints in scalars and the Hermite values once per sample, the
+    deflection ODE of sim1 on A went from 0.67 to 0.59 ms, 2026-12-22, equal to round-off).
     """
     ax = abs(x)
     if ax <= psi:
