@@ -192,12 +192,12 @@ signed_torques = st.tuples(st.floats(-300.0, 9.0), st.sampled_from([1.0, -1.0]))
 
 @settings(max_examples=150, deadline=None)
 @given(robot=st.one_of(robots(), st.just(P0.replace(k_low=P0.k_high))), tau=st.one_of(signed_torques, st.just(0.0)))
-def test_spring_inverse_is_tau_s_inverse(robot, tau):
+def test_deflection_ode_starts_at_tau_s_inverse(robot, tau):
     """The static deflection the feed-forward's ODE starts from has dynamics.tau_s_inverse's bits
     (the linear spring included, k3 = 0)."""
-    p = _kernel.pack_robot(robot)
-    for i in range(2):
-        assert _kernel.spring_inverse(tau, p, i) == dynamics.tau_s_inverse(tau, robot, joint=i + 1)
+    arm = np.array([[-tau, -tau]])  # tau_s(dq0) = -tau_arm(0)
+    dq = _kernel.deflection_ode(arm, np.zeros((1, 2)), _kernel.pack_robot(robot), 1e-3, 1)
+    np.testing.assert_array_equal(dq[0, 0], dynamics.tau_s_inverse([tau, tau], robot))
 
 
 # motor speeds across the friction's regimes: around zero, the Coulomb saturation (alpha w ~ 20)

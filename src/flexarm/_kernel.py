@@ -285,12 +285,6 @@ def _spring_inverse(tau: float, k_low: float, k3: float, psi: float, m0: float, 
     return cubic - (k_low * cubic + k3 * cubic**3.0 - tau) / (k_low + 3.0 * k3 * (cubic * cubic))
 
 
-@njit(cache=True)
-def spring_inverse(tau: float, p: np.ndarray, i: int) -> float:
-    """:func:`flexarm.dynamics.tau_s_inverse` of joint ``i`` (0 or 1) of the packed robot ``p``, compiled."""
-    return _spring_inverse(tau, p[K_LOW, i], p[K3, i], p[PSI, i], p[M0, i], p[K_HIGH, i])
-
-
 @njit(cache=True, inline="always")
 def spring(dq: float, p, i: int) -> float:  # noqa: ANN001
     """tau_s of joint i (dynamics.tau_s)."""
