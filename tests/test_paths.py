@@ -293,7 +293,7 @@ def test_unwrap_is_numpys_to_the_bit():
 @given(radius=st.floats(0.55, 2.25), angle=st.floats(-4.0, 4.0), turns=st.floats(-3.0, 3.0),
        n=st.integers(1, 400), elbow=st.sampled_from(["up", "down"]))
 def test_compiled_inverse_kinematics_is_the_readable_one_to_the_bit(radius, angle, turns, n, elbow):
-    """_kernel.inverse_kinematics against kinematics.inverse and paths._unwrap: the same bits, on
+    """_kernel.inverse_kinematics_taylor against kinematics.inverse and paths._unwrap: the same bits, on
     arcs that may circle the base (atan2 wraps) and cross ``|P|^2 = l1^2 + l2^2`` (the
     elbow-down qa2 wraps); where it says that nothing wraps, np.unwrap changes nothing."""
     phi = angle + turns * np.linspace(0.0, 2.0 * np.pi, n)

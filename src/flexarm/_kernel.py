@@ -162,8 +162,7 @@ def pack_robot(robot: RobotParameters, gains: ControllerParameters | None = None
     rows[ARM] = (j1 + m1 * xi1**2 + j2 + m2 * (l1**2 + xi2**2), m2 * l1 * xi2)
     rows[ARM + 1] = (j2 + m2 * xi2**2, g * m2 * xi2)
     rows[ARM + 2] = (g * (m1 * xi1 + m2 * l1), 0.0)
-    p = np.array(rows, dtype=float)
-    return p
+    return np.array(rows, dtype=float)
 
 
 @functools.lru_cache(maxsize=64)
@@ -989,7 +988,7 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, p: np.ndarray, ts: floa
         basis[j, 3] = u3 - u2
     # the two joints side by side in scalars (independent chains the processor overlaps); an
     # undamped joint's constants are zero, so its rate is zero and it stays at 0 (not recorded)
-    inv_d, y = np.zeros(2), np.zeros(2)
+    inv_d = np.zeros(2)
     sp = np.zeros((5, 2))  # the springs' constants over d: k_low / d, k3 / d, psi, m0 / d, k_high / d
     for i in range(2):
         d = _at(pt, D, i)
@@ -997,14 +996,13 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, p: np.ndarray, ts: floa
             inv_d[i] = 1.0 / d
             sp[0, i], sp[1, i], sp[2, i] = _at(pt, K_LOW, i) / d, _at(pt, K3, i) / d, _at(pt, PSI, i)
             sp[3, i], sp[4, i] = _at(pt, M0, i) / d, _at(pt, K_HIGH, i) / d
-            y[i] = _spring_inverse(-tau[0, i], _at(pt, K_LOW, i), _at(pt, K3, i), _at(pt, PSI, i),
-                                   _at(pt, M0, i), _at(pt, K_HIGH, i))
-            dq[0, i] = y[i]
-            dq_dot[0, i] = (-tau[0, i] - spring(y[i], pt, i)) * inv_d[i]
+            dq[0, i] = _spring_inverse(-tau[0, i], _at(pt, K_LOW, i), _at(pt, K3, i), _at(pt, PSI, i),
+                                       _at(pt, M0, i), _at(pt, K_HIGH, i))
+            dq_dot[0, i] = (-tau[0, i] - spring(dq[0, i], pt, i)) * inv_d[i]
     a1, b1, psi1, m01, kh1 = sp[0, 0], sp[1, 0], sp[2, 0], sp[3, 0], sp[4, 0]
     a2, b2, psi2, m02, kh2 = sp[0, 1], sp[1, 1], sp[2, 1], sp[3, 1], sp[4, 1]
     r1, r2 = inv_d[0], inv_d[1]
-    y1, y2 = y[0], y[1]
+    y1, y2 = dq[0, 0], dq[0, 1]
     f = np.empty((2 * n_sub + 1, 2))  # -tau_arm / d at the sample period's stage times
     for k in range(n - 1):
         # Hermite in the ends' values and rates (times ts)
@@ -1019,11 +1017,10 @@ def deflection_ode(tau: np.ndarray, tau_dot: np.ndarray, p: np.ndarray, ts: floa
             j = 2 * s
             y1 = _deflection_step(y1, f[j, 0], f[j + 1, 0], f[j + 2, 0], a1, b1, psi1, m01, kh1, h)
             y2 = _deflection_step(y2, f[j, 1], f[j + 1, 1], f[j + 2, 1], a2, b2, psi2, m02, kh2, h)
-        y[0], y[1] = y1, y2
         for i in range(2):
             if inv_d[i] != 0.0:
-                dq[k + 1, i] = y[i]
-                dq_dot[k + 1, i] = (-tau[k + 1, i] - spring(y[i], pt, i)) * inv_d[i]
+                dq[k + 1, i] = y1 if i == 0 else y2
+                dq_dot[k + 1, i] = (-tau[k + 1, i] - spring(dq[k + 1, i], pt, i)) * inv_d[i]
     for i in range(2):
         if inv_d[i] != 0.0:
             d = _at(pt, D, i)
