@@ -228,6 +228,7 @@ def _libm_trig(x: np.ndarray) -> bool:
     return all(np.sin(v) == math.sin(v) and np.cos(v) == math.cos(v) for v in x.ravel())
 
 
+@pytest.mark.crosscheck
 @SETTINGS
 @given(
     seed=st.integers(0, 2**32 - 1),

@@ -20,6 +20,7 @@ from flexarm.effects import ResolverRipple
 from flexarm.errors import EstimatorError
 from flexarm.estimators import estimator_input, kalman, tcp_scores
 from flexarm.scenarios import CALIBRATION_ERROR
+from roundoff import EPS, LIBRARY_ULPS
 
 
 def record(name: str, path: str = "A", seed: int = 0, **overrides):  # noqa: ANN201
@@ -49,6 +50,7 @@ def state(result: kalman.FilterResult, name: str) -> np.ndarray:
 # -- the measurement models ----------------------------------------------------------------------
 
 
+@pytest.mark.crosscheck
 def test_sensor_model_is_the_accelerometer_with_its_calibration_error():
     """The compiled reading equals docs/model.md section 4 (flexarm.accelerometer) with a mounting
     error and an offset, at random arm states, and the nominal sensor without them."""
@@ -70,6 +72,7 @@ def test_sensor_model_is_the_accelerometer_with_its_calibration_error():
         np.testing.assert_allclose(out, accelerometer.specific_force(qa, qd, qdd, robot), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.crosscheck
 def test_resolver_model_holds_the_ripple_of_docs_model_section_5():
     """``A_r1 sin qm + A_r2 sin(2 qm + phi_r2)`` is the harmonic model with the coefficients
     (A_r1, 0, A_r2 cos phi_r2, A_r2 sin phi_r2)."""
@@ -82,7 +85,10 @@ def test_resolver_model_holds_the_ripple_of_docs_model_section_5():
         x[2:4] = q
         qm = p[_kernel.ETA] * q
         for i in range(2):
-            assert _kernel._filter_resolver(x, 8, p, i) == pytest.approx(qm[i] + ripple.error(qm[i]), abs=1e-15)
+            # the ripple's sines from the C library or NumPy (LIBRARY_ULPS of the ripple), and
+            # the sum's rounding (an ulp of qm)
+            tol = LIBRARY_ULPS * EPS * (ripple.A_r1 + ripple.A_r2) + EPS * abs(qm[i])
+            assert _kernel._filter_resolver(x, 8, p, i) == pytest.approx(qm[i] + ripple.error(qm[i]), abs=tol)
             assert _kernel._filter_resolver(x, -1, p, i) == qm[i]
 
 

@@ -62,6 +62,7 @@ def _values(e: np.ndarray) -> tuple[float, ...]:
     return tuple(float(v) for v in e)
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=200, deadline=None)
 @given(qm=angles, tau=st.floats(-30.0, 30.0), base=st.sampled_from([1.0, 2.0, 3.0, 0.5, 1.5]),
        n=st.lists(st.integers(-15, 15), min_size=4, max_size=4),
@@ -80,6 +81,7 @@ def test_ripple_by_harmonics_equals_the_sum_of_sines(qm, tau, base, n, phases):
     assert abs(got - float(rip.torque(qm, tau))) <= tol
 
 
+@pytest.mark.crosscheck
 def test_ripple_with_unrelated_multipliers_takes_the_sines_term_by_term():
     rip = effects.TorqueRipple(C=2.7, T=(6.1, 12.0, math.pi))
     e = _kernel.pack_effects(rip, None, None, None, 1.0)
@@ -104,6 +106,7 @@ def test_rotated_sines_are_exact_to_round_off(a, d):
     assert abs(c - float(np.cos(x))) < 6e-16
 
 
+@pytest.mark.crosscheck
 def test_resolver_error_by_the_double_angle():
     res = effects.ResolverRipple()
     e = _values(_kernel.pack_effects(None, res, None, None, 1.0))
@@ -156,6 +159,7 @@ def test_compiling_says_so_once_and_loading_says_nothing(tmp_path):
 
 from flexarm import accelerometer, controllers, dynamics  # noqa: E402
 from flexarm.parameters import ControllerParameters, RobotParameters  # noqa: E402
+from roundoff import LIBRARY_ULPS, assert_within  # noqa: E402
 
 P0 = RobotParameters.nominal()
 factor = st.floats(0.5, 2.0)
@@ -177,6 +181,7 @@ def _robot_values(robot: RobotParameters) -> tuple[float, ...]:
     return tuple(float(v) for v in _kernel.pack_robot(robot).ravel())
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=100, deadline=None)
 @given(robot=robots(), dq=st.lists(st.floats(-8e-3, 8e-3), min_size=2, max_size=2))
 def test_spring_is_tau_s(robot, dq):
@@ -190,14 +195,19 @@ def test_spring_is_tau_s(robot, dq):
 signed_torques = st.tuples(st.floats(-300.0, 9.0), st.sampled_from([1.0, -1.0])).map(lambda t: t[1] * 10.0**t[0])
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=150, deadline=None)
 @given(robot=st.one_of(robots(), st.just(P0.replace(k_low=P0.k_high))), tau=st.one_of(signed_torques, st.just(0.0)))
 def test_deflection_ode_starts_at_tau_s_inverse(robot, tau):
-    """The static deflection the feed-forward's ODE starts from has dynamics.tau_s_inverse's bits
-    (the linear spring included, k3 = 0)."""
+    """The static deflection the feed-forward's ODE starts from is dynamics.tau_s_inverse's (the
+    linear spring included, k3 = 0): the same operations, with sinh, asinh and the cube's power
+    from the C library against NumPy's (LIBRARY_ULPS each). The Newton step that ends both
+    takes the cubic's error to round-off, and its residual ``k_low dq + k3 dq^3 - tau`` cancels
+    to a few ulps of ``tau``: within 2 LIBRARY_ULPS + 4 ulps of ``dq``."""
     arm = np.array([[-tau, -tau]])  # tau_s(dq0) = -tau_arm(0)
     dq = _kernel.deflection_ode(arm, np.zeros((1, 2)), _kernel.pack_robot(robot), 1e-3, 1)
-    np.testing.assert_array_equal(dq[0, 0], dynamics.tau_s_inverse([tau, tau], robot))
+    expected = dynamics.tau_s_inverse([tau, tau], robot)
+    assert_within(dq[0, 0], expected, 2 * LIBRARY_ULPS + 4, np.abs(expected))
 
 
 # motor speeds across the friction's regimes: around zero, the Coulomb saturation (alpha w ~ 20)
@@ -205,6 +215,7 @@ def test_deflection_ode_starts_at_tau_s_inverse(robot, tau):
 speeds = st.one_of(st.floats(-0.05, 0.05), st.floats(-1.0, 1.0), st.floats(-200.0, 200.0), st.floats(-1000.0, 1000.0))
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=200, deadline=None)
 @given(robot=robots(), w=speeds)
 def test_friction_is_motor_friction(robot, w):
@@ -214,6 +225,7 @@ def test_friction_is_motor_friction(robot, w):
         assert abs(_kernel.friction(w, pt, i) - expected[i]) <= 1e-13 * (abs(expected[i]) + 1.0)
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=150, deadline=None)
 @given(robot=robots(),
        qa=st.lists(st.floats(-1.2, 1.2), min_size=2, max_size=2),
@@ -261,6 +273,7 @@ mountings = st.one_of(st.none(), st.builds(
     st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(-0.1, 0.1)))
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=150, deadline=None)
 @given(qa=st.lists(st.floats(-3.0, 3.0), min_size=2, max_size=2),
        rates=st.lists(st.floats(-3.0, 3.0), min_size=2, max_size=2),
@@ -273,6 +286,7 @@ def test_specific_force_is_the_accelerometer_model(qa, rates, acc, mounting):
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * (np.abs(expected).max() + 1.0))
 
 
+@pytest.mark.crosscheck
 def test_specific_force_at_rest_is_gravity_in_the_sensor_frame():
     """Analytic case: at rest the reading is g rotated by phi = qa1 + qa2 (+ the mounting's dphi): (-g sin, g cos)."""
     for qa, mounting in (((0.3, -0.9), None), ((1.1, 0.4), accelerometer.Mounting(r=(0.004, -0.005), dphi=0.035))):

@@ -19,6 +19,7 @@ from flexarm import _kernel, kinematics, paths
 from flexarm.errors import InputFileError, PathError
 from flexarm.parameters import RobotParameters
 from flexarm.paths import PathLimits, cartesian_path, csv_path, get_path, joint_path, predefined
+from roundoff import LIBRARY_ULPS, assert_within
 
 P0 = RobotParameters.nominal()
 TS = 1e-3
@@ -289,13 +290,18 @@ def test_unwrap_is_numpys_to_the_bit():
     assert np.abs(np.diff(paths._unwrap(wrapped.copy()), axis=0)).max() < 0.1  # the wraps were undone
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=30, deadline=None)
 @given(radius=st.floats(0.55, 2.25), angle=st.floats(-4.0, 4.0), turns=st.floats(-3.0, 3.0),
        n=st.integers(1, 400), elbow=st.sampled_from(["up", "down"]))
-def test_compiled_inverse_kinematics_is_the_readable_one_to_the_bit(radius, angle, turns, n, elbow):
-    """_kernel.inverse_kinematics_taylor against kinematics.inverse and paths._unwrap: the same bits, on
-    arcs that may circle the base (atan2 wraps) and cross ``|P|^2 = l1^2 + l2^2`` (the
-    elbow-down qa2 wraps); where it says that nothing wraps, np.unwrap changes nothing."""
+def test_compiled_inverse_kinematics_is_the_readable_one(radius, angle, turns, n, elbow):
+    """_kernel.inverse_kinematics_taylor against kinematics.inverse and paths._unwrap, on arcs that may
+    circle the base (atan2 wraps) and cross ``|P|^2 = l1^2 + l2^2`` (the elbow-down qa2 wraps);
+    where it says that nothing wraps, np.unwrap changes nothing.
+
+    The same operations, with atan2 from the C library against NumPy's: ``q1 = pi/2 - atan2 -
+    atan2`` carries two libraries' differences (LIBRARY_ULPS each, of angles up to pi) and three
+    roundings (two subtractions and the unwrap's addition of 2 pi k) of the unwrapped angle."""
     phi = angle + turns * np.linspace(0.0, 2.0 * np.pi, n)
     r = radius * (1.0 + 0.1 * np.sin(np.linspace(0.0, 3.0, n)))
     r = np.clip(r, 0.501, 2.299)  # inside the annulus [0.5, 2.3] m of the nominal links
@@ -308,7 +314,8 @@ def test_compiled_inverse_kinematics_is_the_readable_one_to_the_bit(radius, angl
     expected = kinematics.inverse(P, P0, elbow)
     assert wraps == (not np.all(np.abs(np.diff(expected, axis=0)) < np.pi))
     qa = qa[..., 0]
-    assert (np.unwrap(qa, axis=0) if wraps else qa).tobytes() == paths._unwrap(expected).tobytes()
+    want = paths._unwrap(expected)
+    assert_within(np.unwrap(qa, axis=0) if wraps else qa, want, 2 * LIBRARY_ULPS + 3, np.maximum(np.abs(want), np.pi))
 
 
 def test_compiled_inverse_kinematics_stops_at_the_first_point_refused():
@@ -681,6 +688,7 @@ def test_random_squares(cx, cz, side, steps):
 # -- the compiled line segment against its readable jet ----------------------------------------------
 
 
+@pytest.mark.crosscheck
 @settings(max_examples=30, deadline=None)
 @given(
     start=st.tuples(st.floats(0.5, 2.0), st.floats(-0.5, 1.5)),
@@ -699,6 +707,7 @@ def test_line_coefficients_equal_the_jet(start, end, duration, t0, n):
     np.testing.assert_array_equal(out, line.jet(t - t0).c)
 
 
+@pytest.mark.crosscheck
 def test_compiled_and_reference_path_jets_equal():
     """Path A (holds and lines) and path B (a loop) sampled by either engine: the same bits."""
     for name in ("A", "B"):

@@ -21,9 +21,15 @@ from flexarm.controllers import Pid
 from flexarm.errors import ScenarioError, SimulationError
 from flexarm.parameters import ControllerParameters, RobotParameters
 from flexarm.scenarios import CALIBRATION_ERROR, TCP_ACCURACY, scenario
+from roundoff import LIBRARY_ULPS, assert_within
 
 P0 = RobotParameters.nominal()
 TS = 1e-3
+#: The two engines' closed loops, relative to each signal's scale (~4500 ulps: the states
+#: integrate the libraries' per-call differences over every RK4 stage of the run; measured at
+#: most 5 ulps for the states and 700 for the torques with AVX2; the torques' own bound is
+#: derived from the controller in test_engines_agree_with_every_effect).
+ROUND_OFF = 1e-12
 SEED = 1
 #: A short path that moves both joints fast (peak tcp speed ~1.8 m/s): 700 samples.
 SHORT = paths.cartesian_path([(1.25, 0.70), (1.45, 1.00)], [0.4], hold=(0.05, 0.15), name="short")
@@ -176,25 +182,41 @@ def test_open_loop_replay():
 # -- the two engines -----------------------------------------------------------------------------------
 
 
+@pytest.mark.crosscheck
 def test_engines_agree_with_every_effect():
-    """Compiled kernel and NumPy reference loop agree to round-off with every effect on."""
+    """Compiled kernel and NumPy reference loop agree to round-off with every effect on.
+
+    Their sines, tanh and exp come from different libraries (LIBRARY_ULPS apart), which the loop
+    integrates over the run's RK4 stages: every signal within ROUND_OFF of its scale (measured:
+    at most 5 ulps for the states and 700 ulps for the torques with AVX2, and about 4500 for
+    the torques with AVX-512). The commanded torque ``tau_ffw + PID(qm_ref - qm_meas)`` turns
+    the measured angles' difference into its own through the PID's gain, ``Kp + Ki Ts n +
+    2 Kd / Ts`` (n samples, the sum and the difference of the error), on top of the
+    feed-forward's: its bound is that, from the difference measured in ``qm_meas``, and the
+    applied torque's adds the ripple's."""
     p = paths.cartesian_path([(1.30, 0.80), (1.35, 0.84)], [0.15], hold=(0.05, 0.05), name="tiny")
     sc = scenario("sim2", p, seed=5, motor_chirp=effects.MotorChirp(),
                   tcp_force=effects.TcpForce(t_on=0.08, t_off=0.1705), drift=(0.1, -0.2))
     assert sc.torque_ripple and sc.resolver_ripple and sc.noise and sc.model_error and sc.mounting
     a = simulate(sc)
     b = simulate(sc, engine="reference")
-    assert a.sizes["t"] == 251
-    np.testing.assert_allclose(a["P"].values, b["P"].values, rtol=0, atol=1e-12)
+    n = a.sizes["t"]
+    assert n == 251
+    tol = {name: ROUND_OFF * max(1.0, np.abs(a[name].values).max()) for name in a.data_vars}
+    g, ts = sc.controller, sc.ts
+    gain = np.abs(g.Kp) + np.abs(g.Ki) * ts * n + 2.0 * np.abs(g.Kd) / ts
+    angles = np.abs(a["qm_meas"].values - b["qm_meas"].values).max(axis=0) + tol["qm_ref"]
+    tol["tau_m"] = tol["tau_ffw"] + gain * angles
+    tol["u_m"] = tol["tau_m"] + tol["tau_ripple"]
     for name in a.data_vars:
-        x, y = a[name].values, b[name].values
-        scale = max(1.0, np.abs(x).max())
-        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * scale, err_msg=name)
+        diff = np.abs(a[name].values - b[name].values)
+        assert np.all(diff <= tol[name]), f"{name}: differ by {diff.max():.3g}, bound {np.max(tol[name]):.3g}"
     assert a.attrs == b.attrs
     # the effects are on: force and chirp change the motion, ripple the torque
     assert np.abs(a["u_m"] - a["tau_m"]).max() > 0.1
 
 
+@pytest.mark.crosscheck
 @pytest.mark.parametrize("path", ["A", "B", "C", "D", "csv", "joint"])
 def test_preparation_engines_agree(path, tmp_path):
     """The compiled preparation (IK and arm-torque Taylor coefficients, friction) equals the Jet route.
@@ -213,15 +235,22 @@ def test_preparation_engines_agree(path, tmp_path):
         path = paths.joint_path([(-0.15, 0.29), (0.1, -0.2), (-0.1, 0.1)], [0.8, 0.7], name="joint")
     sc = scenario("sim2", path)
     a, b = simulation.prepare(sc), simulation.prepare(sc, engine="reference")
+    # the angles: kinematics.inverse's atan2 from the C library or NumPy (LIBRARY_ULPS of angles
+    # up to pi, three roundings), and their derivatives from those, order by order
     for k in range(5):
-        scale = np.abs(b.sample.qa[k]).max()
-        np.testing.assert_allclose(a.sample.qa[k], b.sample.qa[k], rtol=0, atol=2e-15 * scale, err_msg=f"qa^({k})")
-    np.testing.assert_array_equal(a.sample.P, b.sample.P)
-    for name, rtol in (("qm_ref", 1e-15), ("qm_ref_dot", 1e-14), ("tau_arm", 1e-14), ("tau_ffw", 1e-12)):
-        x, y = getattr(a.ff, name), getattr(b.ff, name)
-        np.testing.assert_allclose(x, y, rtol=0, atol=rtol * np.abs(y).max(), err_msg=name)
-    for k, rtol in enumerate((1e-13, 1e-12, 1e-10)):  # dq'' differentiates the arm torque twice
-        np.testing.assert_allclose(a.ff.dq[k], b.ff.dq[k], rtol=0, atol=rtol * np.abs(b.ff.dq[k]).max())
+        scale = max(np.abs(b.sample.qa[k]).max(), np.pi if k == 0 else 0.0)
+        assert_within(a.sample.qa[k], b.sample.qa[k], 4 * LIBRARY_ULPS, scale, err_msg=f"qa^({k})")
+    np.testing.assert_array_equal(a.sample.P, b.sample.P)  # the same arithmetic, no library function
+    # qm_ref = eta (qa - dq) carries qa's bound; its rate and the torques the sines and cosines
+    # of the arm torque and the friction's tanh and exp, and the deflection ODE, which takes
+    # tau_arm's rate and integrates it (relative bounds in ulps of each array's largest value)
+    eta = max(sc.ffw_robot.eta)
+    assert_within(a.ff.qm_ref, b.ff.qm_ref, 4 * LIBRARY_ULPS + 1, max(np.abs(b.ff.qm_ref).max(), eta * np.pi),
+                  err_msg="qm_ref")
+    for name, ulps in (("qm_ref_dot", 45), ("tau_arm", 45), ("tau_ffw", 4500)):
+        assert_within(getattr(a.ff, name), getattr(b.ff, name), ulps, err_msg=name)
+    for k, ulps in enumerate((450, 4500, 4.5e5)):  # dq'' differentiates the arm torque twice
+        assert_within(a.ff.dq[k], b.ff.dq[k], ulps, err_msg=f"dq^({k})")
 
 
 # -- docs/model.md section 8: sub-steps from the accuracy budget ----------------------------------
