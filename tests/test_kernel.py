@@ -155,6 +155,45 @@ def test_compiling_says_so_once_and_loading_says_nothing(tmp_path):
     assert second.stderr == ""
 
 
+_READ_ONLY_INSTALL = """
+import sys
+from flexarm import _compiled
+from flexarm.cli import main
+assert _compiled.NO_DISK_CACHE
+for argv in (["--help"], ["info"]):
+    try:
+        status = main(argv)
+    except SystemExit as exc:
+        status = exc.code
+    assert status == 0, (argv, status)
+""" + _COMPILE_SMALL_KERNELS
+
+
+def test_a_read_only_install_without_a_home_compiles_without_a_disk_cache(tmp_path):
+    """An install where neither the package's __pycache__ nor the user's cache directory can be
+    made (here: files in their place, which stops root too) imports, prints its help and its
+    info, and runs its kernels compiled for the process, saying so once with how to keep them."""
+    import os
+    import shutil
+
+    import flexarm
+    from flexarm._compiled import NO_DISK_CACHE_HINT
+
+    site = tmp_path / "site"
+    shutil.copytree(os.path.dirname(flexarm.__file__), site / "flexarm",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    (site / "flexarm" / "__pycache__").write_text("not a directory")
+    (tmp_path / "home").mkdir()
+    (tmp_path / "home" / ".cache").write_text("not a directory")
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    env.update(HOME=str(tmp_path / "home"), PYTHONPATH=str(site), PYTHONDONTWRITEBYTECODE="1")
+    done = subprocess.run([sys.executable, "-c", _READ_ONLY_INSTALL], capture_output=True, text=True, env=env,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip().endswith("ok")
+    assert done.stderr.splitlines() == [f"flexarm: compiling the simulation kernels ({NO_DISK_CACHE_HINT})"]
+
+
 # -- the kernel's stages against the readable model functions, at random states ------------------------
 
 from flexarm import accelerometer, controllers, dynamics  # noqa: E402

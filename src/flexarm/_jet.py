@@ -18,6 +18,8 @@ from math import factorial
 import numpy as np
 from numba import njit
 
+from . import _compiled  # noqa: F401 (numba's cache place, before the decorators below)
+
 __all__ = ["Jet"]
 
 

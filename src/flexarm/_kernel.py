@@ -42,6 +42,7 @@ from numba import njit
 from numba.core import event
 from numba.np.unsafe.ndarray import to_fixed_tuple
 
+from . import _compiled
 from .parameters import ControllerParameters, RobotParameters
 
 #: Said once per process on stderr when flexarm's compiled functions really compile (first use,
@@ -65,7 +66,10 @@ class _CompileNotice(event.Listener):
             if self._said:
                 return
             self._said = True
-        print(COMPILING_MESSAGE, file=sys.stderr, flush=True)
+        message = COMPILING_MESSAGE
+        if _compiled.NO_DISK_CACHE:
+            message = message.partition(" (")[0] + f" ({_compiled.NO_DISK_CACHE_HINT})"
+        print(message, file=sys.stderr, flush=True)
 
     def on_end(self, ev: event.Event) -> None:
         pass

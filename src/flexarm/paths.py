@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 from numpy.polynomial import Polynomial
 
-from . import _kernel, kinematics
+from . import _compiled, _kernel, kinematics  # noqa: F401 (_compiled: numba's cache place, before the decorators)
 from ._jet import Jet
 from .errors import InputFileError, PathError
 from .parameters import RobotParameters
