@@ -228,8 +228,10 @@ def test_readme_quotes_no_timing_outside_the_block():
 
 
 def test_readme_test_command_is_the_ci_command():
-    ci = (ROOT / ".ci" / "run").read_text("utf-8").strip().splitlines()[-1]
-    assert ci in README.read_text("utf-8")
+    """.ci/run runs the README's test command (the line after its comment saying so)."""
+    lines = (ROOT / ".ci" / "run").read_text("utf-8").splitlines()
+    marker = next(i for i, line in enumerate(lines) if line.startswith("# The README's test command"))
+    assert lines[marker + 1].strip() in README.read_text("utf-8")
 
 
 def test_model_page_quotes_the_numbers_the_code_gives():

@@ -35,7 +35,8 @@ Format = Literal["nc", "mat", "csv"]
 #: Output formats by file extension.
 FORMATS: dict[str, Format] = {".nc": "nc", ".mat": "mat", ".csv": "csv"}
 #: Dataset attributes recorded in every format.
-METADATA = ("scenario", "scenario_version", "path", "seed", "ts", "controller", "flexarm_version", "settings")
+METADATA = ("scenario", "scenario_version", "path", "seed", "ts", "controller", "flexarm_version", "platform",
+            "settings")
 
 
 def _file_name(target: str | os.PathLike) -> Path:

@@ -479,6 +479,46 @@ def _signals(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
         "ts": sc.ts,
         "controller": controller,
         "flexarm_version": __version__,
+        "platform": platform_json(),
         "settings": sc.settings_json,
     }
     return Record(t, values, meta, attrs)
+
+
+#: The CPU's vector extensions that decide which math routines NumPy dispatches to (its
+#: float64 sines, exponentials and powers use AVX-512 routines where ``avx512f`` is present)
+#: and what numba compiles for: recorded with every run (docs/formats.md, reproducibility).
+CPU_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512vl")
+
+
+@functools.cache
+def platform_json() -> str:
+    """Where a run was computed, as JSON: Python, NumPy and numba versions, the machine, the CPU
+    and its :data:`CPU_FLAGS`, and the environment variables that change NumPy's dispatch or
+    numba's target. Enough to tell whether two records can be equal to the bit (the same code
+    on the same kind of machine) or to round-off only (docs/model.md, reproducibility)."""
+    import json
+    import os
+    import platform
+
+    import numba
+
+    cpu, flags = platform.processor(), set()
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:  # Linux; elsewhere the fields stay empty
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and not cpu:
+                    cpu = value.strip()
+                elif key.strip() == "flags":
+                    flags = set(value.split())
+                    break
+    except OSError:
+        pass
+    info = {
+        "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+        "system": platform.system(), "machine": platform.machine(), "cpu": cpu,
+        "cpu_flags": [flag for flag in CPU_FLAGS if flag in flags],
+        **{name: os.environ[name] for name in ("NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME") if name in os.environ},
+    }
+    return json.dumps(info)
