@@ -291,3 +291,25 @@ def test_figure_script_draws_the_model_figures(tmp_path):
     for name in ("frames", "model_curves"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
         assert (DOCS / f"{name}.png").is_file()
+
+
+def test_licence_and_citation_say_what_the_package_says():
+    """LICENSE is the MIT text pyproject names; CITATION.cff is valid CFF YAML of this version,
+    with the report it implements as a reference, and the README and the model page link it."""
+    import tomllib
+
+    import yaml
+
+    import flexarm
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text("utf-8"))["project"]
+    assert project["license"] == "MIT"
+    licence = (ROOT / "LICENSE").read_text("utf-8")
+    assert licence.startswith("MIT License") and "WITHOUT WARRANTY OF ANY KIND" in licence
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text("utf-8"))
+    assert cff["cff-version"] == "1.2.0" and cff["license"] == "MIT"
+    assert cff["version"] == cff["preferred-citation"]["version"] == flexarm.__version__
+    report = "http://urn.kb.se/resolve?urn=urn:nbn:se:liu:diva-88970"
+    assert [r["number"] for r in cff["references"] if r.get("url") == report] == ["LiTH-ISY-R-3020"]
+    for page in (README, DOCS / "model.md"):
+        assert report in page.read_text("utf-8"), page
