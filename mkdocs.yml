@@ -15,6 +15,8 @@ exclude_docs: |
   *.py
 theme:
   name: material
+  # the system's fonts, not Google's: the site works offline (math: MathML drawn at build time, docs/hooks.py)
+  font: false
   features:
     - navigation.sections
     - content.code.copy
@@ -35,7 +37,8 @@ markdown_extensions:
   - tables
   - toc:
       permalink: true
-  # Math: `$...$` inline and ```math fences, the two forms that GitHub renders too.
+  # Math: `$...$` inline and ```math fences, the two forms that GitHub renders too; rendered to
+  # MathML at build time (docs/hooks.py), so the site needs no script from the network.
   - pymdownx.arithmatex:
       generic: true
   - pymdownx.highlight
@@ -47,9 +50,6 @@ markdown_extensions:
             kwds:
               mode: generic
               tag: div
-extra_javascript:
-  - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
 plugins:
   - search
   - mkdocstrings:

@@ -6,6 +6,9 @@
   ``../examples``) by relative links, which work in a clone and on a code host. The site has
   no such files: there the links point into the repository if mkdocs.yml sets ``repo_url``,
   and become the file's name as code otherwise.
+- Math is rendered at build time: pymdownx.arithmatex (generic mode) wraps it in ``\( \)`` and
+  ``\[ \]``, and latex2mathml turns it into MathML, which browsers draw themselves, so the site
+  needs no script and no network (a lab machine, a train).
 - The docstrings use Sphinx-style roles (``:func:`simulate```), which Markdown renders
   literally; the API pages show them as plain code. Their citations "docs/model.md section N"
   become links to that section of the model page.
@@ -26,6 +29,8 @@ _LINK = re.compile(r"\[([^\]]+)\]\(([^)\s#]+)(#[^)\s]*)?\)")
 _CITATION = re.compile(r"docs/model\.md (sections?) (\d+)")
 _MODEL_HEADING = re.compile(r"^## (\d+)\. .+$", re.M)
 _ROLE = re.compile(r":(?:py:)?(?:func|class|meth|mod|data|attr|obj|exc|const):(<code>)")
+#: What pymdownx.arithmatex makes of ``$...$`` (a span) and of a math fence (a div), in generic mode.
+_MATH = re.compile(r'<(span|div) class="arithmatex">\\([(\[])(.*?)\\[)\]]</\1>', re.S)
 
 
 def cli_reference() -> str:
@@ -82,10 +87,23 @@ def model_anchors(config) -> dict[str, str]:  # noqa: ANN001
     return {m.group(1): slugify(m.group(0).lstrip("# "), "-") for m in _MODEL_HEADING.finditer(text)}
 
 
+def mathml(html: str) -> str:
+    """The page's math (arithmatex's delimited TeX) as MathML: inline in spans, displayed in divs."""
+    from html import unescape
+
+    from latex2mathml.converter import convert
+
+    def render(m: re.Match) -> str:
+        tag, tex = m.group(1), unescape(m.group(3))
+        return f'<{tag} class="arithmatex">{convert(tex, display="block" if tag == "div" else "inline")}</{tag}>'
+
+    return _MATH.sub(render, html)
+
+
 def on_page_content(html: str, page, config, **kwargs) -> str:  # noqa: ANN001, ANN003 (mkdocs hook)
     from mkdocs.utils import get_relative_url
 
-    html = _ROLE.sub(r"\1", html)
+    html = mathml(_ROLE.sub(r"\1", html))
     if page.file.src_uri == "model.md":
         return html
     anchors = model_anchors(config)

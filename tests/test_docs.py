@@ -95,9 +95,15 @@ def test_site_builds_strictly(tmp_path):
     api = (site / "api" / "index.html").read_text("utf-8")
     assert "flexarm.simulation.simulate" in api and "flexarm.kinematics.inverse" in api
     assert ":func:" not in api and ":class:" not in api
-    # math reaches MathJax in its delimiters, inline and as blocks
+    # math is MathML drawn at build time, inline and as blocks, with no TeX left for a script
     model = (site / "model" / "index.html").read_text("utf-8")
-    assert 'class="arithmatex">\\(' in model and 'class="arithmatex">\\[' in model
+    assert re.search(r'<span class="arithmatex"><math [^>]*display="inline"', model)
+    assert re.search(r'<div class="arithmatex"><math [^>]*display="block"', model)
+    assert 'class="arithmatex">\\(' not in model and 'class="arithmatex">\\[' not in model
+    # and the site loads nothing from the network: no script, stylesheet or font from another host
+    for page in site.rglob("*.html"):
+        external = re.findall(r'<(?:script|link)[^>]+(?:src|href)="(?:https?:)?//[^"]+"', page.read_text("utf-8"))
+        assert not external, (page.relative_to(site), external[:3])
 
 
 def test_every_page_is_in_the_navigation():
