@@ -640,3 +640,83 @@ def test_local_pool_takes_items_from_both_ends(n):
     assert sorted(item for item, _ in done) == list(range(n))
     here = sorted(item for item, pid in done if pid == os.getpid())
     assert here[0] == 0 and len(here) > 1 and here[1:] == list(range(here[1], n))
+
+
+def test_a_study_is_held_by_one_command_at_a_time(tmp_path, monkeypatch):
+    """Issue 25.1: a second batch into a directory in use is refused, naming the holder, before
+    it writes anything, whatever its settings; the holder's study is the undisturbed one."""
+    import flexarm.batch as batch_module
+
+    study = Study("sim2", ("A",), runs=3, seed=7)
+    reference = serial(study, tmp_path / "ref")
+    started, go_on = threading.Event(), threading.Event()
+    run_one = batch_module.run_one
+
+    def held_at_its_first_run(s, key):
+        started.set()
+        assert go_on.wait(60)
+        return run_one(s, key)
+
+    monkeypatch.setattr(batch_module, "run_one", held_at_its_first_run)
+    out, result = tmp_path / "s", {}
+    holder = threading.Thread(target=lambda: result.update(summary=batch(
+        study, out, scheduler="serial", progress=False, command="flexarm batch --seed 7")))
+    holder.start()
+    try:
+        assert started.wait(60)
+        before = sorted(p.name for p in out.rglob("*"))
+        for other in (Study("sim2", ("A",), runs=3, seed=8), study):  # another study, or the same
+            with pytest.raises(StudyError) as refused:
+                batch(other, out, scheduler="serial", progress=False)
+            message = str(refused.value)
+            assert f"{out} is in use by another command (pid {os.getpid()} on host {socket.gethostname()}: " \
+                   "flexarm batch --seed 7)" in message and "\n" not in message
+        assert sorted(p.name for p in out.rglob("*")) == before
+    finally:
+        go_on.set()
+        holder.join()
+    assert result["summary"].read_text() == reference
+    assert json.loads((out / "study.json").read_text())["study"]["seed"] == 7
+    assert (out / "study.lock").read_text() == ""  # released: nobody named
+    monkeypatch.undo()
+    assert serial(study, out) == reference  # and the study is free again
+
+
+def test_two_batch_commands_racing_on_one_directory(tmp_path):
+    """Issue 25.1 as reported: two commands started together into one directory, seeds 7 and 8:
+    one completes its study, the other is refused with one line, no record of it is left."""
+    cmds = [[sys.executable, "-m", "flexarm.cli", "batch", "--scenario", "sim2", "--path", "A,B", "--runs", "15",
+             "--seed", str(seed), "--out", str(tmp_path / "mix"), "--scheduler", "serial"] for seed in (7, 8)]
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for c in cmds]
+    errs = [p.communicate(timeout=120)[1] for p in procs]
+    status = [p.returncode for p in procs]
+    assert sorted(status) == [0, 2], errs
+    winner = status.index(0)
+    err = errs[1 - winner].strip()
+    assert len(err.splitlines()) == 1 and ("is in use by another command" in err or "different study" in err), err
+    reference = serial(Study("sim2", ("A", "B"), runs=15, seed=(7, 8)[winner]), tmp_path / "ref")
+    assert (tmp_path / "mix" / "summary.csv").read_text() == reference
+
+
+def test_an_edited_or_foreign_record_is_computed_again(tmp_path):
+    """Issue 25.1: a record carries a checksum of its content and of the study: a hand-edited
+    record, or one of another seed's study in its place, is recomputed with a warning."""
+    study = Study("sim1", ("C",), runs=3, seed=2)
+    out = tmp_path / "s"
+    reference = serial(study, out)
+    (out / "summary.csv").unlink()
+    edited = out / "records" / "0" / "1.json"
+    record = json.loads(edited.read_text())
+    assert len(record["checksum"]) == 64
+    record["tcp_err_max_mm"] *= 0.5  # a better result by hand
+    edited.write_text(json.dumps(record))
+    serial(Study("sim1", ("C",), runs=3, seed=3), tmp_path / "other")
+    foreign = json.loads((tmp_path / "other" / "records" / "0" / "2.json").read_text())
+    foreign["seed"] = study.seeds(2)[0]  # passes for this study's run but for its checksum
+    (out / "records" / "0" / "2.json").write_text(json.dumps(foreign))
+    with pytest.warns(FlexarmWarning) as caught:
+        assert serial(study, out) == reference
+    messages = sorted(str(w.message) for w in caught if issubclass(w.category, FlexarmWarning))
+    assert len(messages) == 2 and all("checksum does not match" in m and "computed again" in m for m in messages)
+    assert "1.json" in messages[0] and "2.json" in messages[1]
+

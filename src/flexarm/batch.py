@@ -15,28 +15,36 @@ study: path A's run 7 is the same run in a study of 20 or 1000 runs, of A alone 
 Layout of the study directory (``<k>`` is the path's position in ``paths``, from 0)::
 
     DIR/study.json             settings (CSV path files with their sha256), options as given, commands, versions
+    DIR/study.lock             held (flock) by the command writing the study: its pid, host and command
     DIR/records/<k>/<r>.json   one record per finished run, written as it completes (write-then-rename)
     DIR/runs/<k>/<r>.nc        the run's signals (keep_signals)
     DIR/summary.csv            one row per run, by path then run (rebuilt from the records at the end)
 
 A study killed at any moment loses only the runs in flight (the chunks of up to
 :data:`~flexarm.schedulers.RUNS_PER_TASK` runs that workers hold); the same command started again skips the
-recorded runs and completes; with more ``runs`` it computes only the new ones. A damaged
-record (an empty or truncated file) is computed again, with a :class:`FlexarmWarning`. A
-directory holding a different study (other settings, however given: options, parameter or
-scenario files; an edited CSV path file; another version of flexarm) is refused.
+recorded runs and completes; with more ``runs`` it computes only the new ones. A record carries
+a checksum (sha256 of its content and of the study's identity): a damaged record (an empty or
+truncated file), an edited one or one of another study is computed again, with a
+:class:`FlexarmWarning`. A directory holding a different study (other settings, however given:
+options, parameter or scenario files; an edited CSV path file; another version of flexarm) is
+refused, and so is a directory in use by another command (one command at a time holds a study:
+an exclusive lock of ``study.lock`` that the system releases when the holder ends, however).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
 import numbers
 import os
+import shlex
+import socket
 import sys
+import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -77,6 +85,11 @@ STUDY_FORMAT = 2
 #: Most runs of one study (all paths): each is a record file, and the directory is listed on
 #: every start; beyond this a study is better split into several directories.
 MAX_RUNS = 1_000_000
+#: The lock file of a study directory (:func:`_hold`).
+LOCK_FILE = "study.lock"
+#: Seconds a refused command waits for the holder of a study to write its name into the lock
+#: file (it does so microseconds after taking the lock).
+_HOLDER_WAIT = 1.0
 
 
 @dataclass(frozen=True)
@@ -166,14 +179,6 @@ class Study:
             if isinstance(self.ts, bool) or not isinstance(self.ts, numbers.Real):
                 raise StudyError(f"ts = {self.ts!r}: must be a number of seconds or None")
             object.__setattr__(self, "ts", float(self.ts))
-        digests = tuple(_sha256(p) if p not in PREDEFINED else None for p in paths)
-        seen: dict[str, str] = {}
-        for p, d in zip(paths, digests):
-            ident = d or p
-            if ident in seen:
-                raise StudyError(f"paths: {p!r} is the same path as {seen[ident]!r}; give each path once")
-            seen[ident] = p
-        object.__setattr__(self, "path_sha256", digests)
         for name in ("params", "model_error"):  # as study.json will hold them (lists, not tuples)
             try:
                 object.__setattr__(self, name, json.loads(json.dumps(getattr(self, name), allow_nan=False)))
@@ -190,6 +195,15 @@ class Study:
                                  f"{bases[0].name!r}: give one of them")
             object.__setattr__(self, "scenario", bases[0].name)
         object.__setattr__(self, "bases", bases)
+        # after the paths are read (get_path refuses a file too large to hash)
+        digests = tuple(_sha256(p) if p not in PREDEFINED else None for p in paths)
+        seen: dict[str, str] = {}
+        for p, d in zip(paths, digests):
+            ident = d or p
+            if ident in seen:
+                raise StudyError(f"paths: {p!r} is the same path as {seen[ident]!r}; give each path once")
+            seen[ident] = p
+        object.__setattr__(self, "path_sha256", digests)
         for sc in self.bases:  # everything that does not depend on a run's draw
             if sc.model_error is not None:
                 _check_ranges(sc.model_error)
@@ -370,23 +384,26 @@ def _netcdf_bytes(ds) -> bytes:  # noqa: ANN001
 
 
 class _Directory:
-    """The study directory: settings check, records, summary."""
+    """The study directory of the command ``command``: settings check, lock, records, summary."""
 
-    def __init__(self, root: Path, study: Study) -> None:
+    def __init__(self, root: Path, study: Study, command: str) -> None:
         self.root = root
         self.meta = root / "study.json"
         self.study = study
+        self.command = command
         self.settings = {"format": STUDY_FORMAT, "study": study.to_json(), "flexarm_version": __version__}
         try:
             check_directory(root)
         except InputFileError as exc:
             raise StudyError(str(exc)) from None
+        if (root / LOCK_FILE).is_file():  # a study in use is refused as such, whatever its settings
+            _release(_hold(root, command))
         self.existing = self._read_existing()
 
     def _read_existing(self) -> dict[str, Any] | None:
         """The recorded study, if any; refuse one that is not this study (or a smaller one)."""
         if not self.meta.exists():
-            if self.root.is_dir() and any(self.root.iterdir()):
+            if self.root.is_dir() and any(p.name != LOCK_FILE for p in self.root.iterdir()):
                 raise StudyError(f"{self.root} holds other files and no study.json (not a flexarm study); "
                                  "give a new or empty --out directory")
             return None
@@ -429,12 +446,26 @@ class _Directory:
             )
         return existing
 
-    def open(self, command: str) -> dict[tuple[int, int], dict[str, Any]]:
-        """Create (or grow) the directory; return the valid records of runs already done."""
+    @contextlib.contextmanager
+    def held(self) -> Iterator[dict[tuple[int, int], dict[str, Any]]]:
+        """Hold the study (:func:`_hold`), create (or grow) the directory; yield the valid records
+        of runs already done. The study is checked again under the lock: another command may
+        have written it since this one first looked."""
         try:
             self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StudyError(f"{self.root}: cannot create the study directory: {exc}") from None
+        fd = _hold(self.root, self.command)
+        try:
+            self.existing = self._read_existing()
+            yield self._open()
+        finally:
+            _release(fd)
+
+    def _open(self) -> dict[tuple[int, int], dict[str, Any]]:
+        try:
             if self.existing is None or self.existing["study"]["runs"] != self.study.runs:
-                commands = (self.existing or {}).get("commands", []) + [command]
+                commands = (self.existing or {}).get("commands", []) + [self.command]
                 versions = {"numpy": np.__version__, "python": sys.version.split()[0]}
                 given = (self.existing or {}).get("given", self.study.inputs())
                 with atomic_path(self.meta) as tmp:
@@ -461,38 +492,47 @@ class _Directory:
                 if not (f.stem.isdigit() and int(f.stem) < self.study.runs):
                     continue
                 r = int(f.stem)
-                problem = self._check(f, k, r)
+                record, problem = self._check(f, k, r)
                 if problem is None:
-                    done[k, r] = json.loads(f.read_text("utf-8"))
+                    done[k, r] = record
                     continue
                 warnings.warn(f"{f}: {problem}; run {r} of path {self.study.paths[k]} is computed again",
                               FlexarmWarning, stacklevel=2)
                 f.unlink(missing_ok=True)
         return done
 
-    def _check(self, f: Path, k: int, r: int) -> str | None:
-        """What is wrong with a record (None: a complete record of run (k, r))."""
+    def _check(self, f: Path, k: int, r: int) -> tuple[dict[str, Any] | None, str | None]:
+        """A record and what is wrong with it (None: a complete record of run (k, r) of this study)."""
         try:
             record = json.loads(f.read_text("utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as exc:
-            return f"unreadable record ({type(exc).__name__}: {exc})"
-        if not isinstance(record, dict) or record.get("run") != r or record.get("path_index") != k \
-                or record.get("seed") != self.study.seeds(r, k)[0]:
-            return "not the record of this run (of another run or study)"
+            return None, f"unreadable record ({type(exc).__name__}: {exc})"
+        if not isinstance(record, dict) or record.get("checksum") != self._checksum(record):
+            return None, "its checksum does not match (edited, or a record of another study or version)"
+        if record.get("run") != r or record.get("path_index") != k:
+            return None, "not the record of this run (of another run)"
         status = record.get("status")
         needed = set(SUMMARY_COLUMNS) - (set() if status == "ok" else set(_METRICS))
         if status not in ("ok", "failed") or not needed <= set(record):
-            return "incomplete record"
+            return None, "incomplete record"
         if self.study.keep_signals and record["status"] == "ok":
             signals = self._signals(k, r)
             size = signals.stat().st_size if signals.exists() else None
             if size != record.get("signals_bytes"):
-                return f"its signals {signals} are missing or damaged"
-        return None
+                return None, f"its signals {signals} are missing or damaged"
+        return record, None
+
+    def _checksum(self, record: dict[str, Any]) -> str:
+        """sha256 of a record's content (its ``checksum`` left out) and of the study's identity
+        (its settings but ``runs``, which a study grows by, and the flexarm version)."""
+        identity = self.settings | {"study": {k: v for k, v in self.settings["study"].items() if k != "runs"}}
+        content = {k: v for k, v in record.items() if k != "checksum"}
+        text = json.dumps([identity, content], sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def store(self, record: dict[str, Any], data: bytes | None) -> None:
         """Write a run's record (and signals) by write-then-rename: a killed process leaves
-        either the whole file or none. Not synced to disk (a few ms a run): after a power cut
+        either the whole file or none; the record carries its checksum. Not synced to disk (a few ms a run): after a power cut
         a record may be empty, and is then computed again (:meth:`_check`). The directory
         was cleaned of stale temporary files when opened."""
         k, r = record["path_index"], record["run"]
@@ -500,7 +540,7 @@ class _Directory:
             with atomic_path(self._signals(k, r), remove_stale=False) as tmp:
                 tmp.write_bytes(data)
         with atomic_path(self._record(k, r), remove_stale=False) as tmp:
-            tmp.write_text(json.dumps(record), encoding="utf-8")
+            tmp.write_text(json.dumps(record | {"checksum": self._checksum(record)}), encoding="utf-8")
 
     def write_summary(self, records: dict[tuple[int, int], dict[str, Any]]) -> Path:
         out = self.root / "summary.csv"
@@ -607,13 +647,15 @@ def batch(
     progress : bool, optional
         Show a progress bar (default: when stderr is a terminal).
     command : str
-        The command line, recorded in study.json.
+        The command line, recorded in study.json and, while the study is held, in its lock
+        file (default: this process's ``sys.argv``).
 
     Raises
     ------
     StudyError
-        The directory holds a different study or cannot be written, or the scheduler cannot
-        be reached.
+        The directory holds a different study, is in use by another command (one at a time
+        holds a study: the message names the holder's pid, host and command) or cannot be
+        written, or the scheduler cannot be reached.
     ClusterError
         The cluster had no worker for ``worker_timeout`` seconds, lost its scheduler, or a
         run kept killing workers (finished runs stay recorded).
@@ -623,17 +665,79 @@ def batch(
     if not isinstance(out, (str, os.PathLike)):
         raise StudyError(f"out = {out!r}: must be the path of the study directory")
     runner = Runner(scheduler, workers, worker_timeout)
-    directory = _Directory(Path(out), study)
+    directory = _Directory(Path(out), study, command or shlex.join(sys.argv))
     show = sys.stderr.isatty() if progress is None else progress
-    with runner:  # a scheduler that cannot be reached leaves no directory behind
-        records = directory.open(command)
+    # a scheduler that cannot be reached leaves no directory behind
+    with runner, directory.held() as records:
         todo = [key for key in study.keys() if key not in records]
         with _progress(study.total, study.total - len(todo), show) as advance:
             for record, data in runner.map(partial(run_one, study), todo):
                 directory.store(record, data)
                 records[record["path_index"], record["run"]] = record
                 advance()
-    return directory.write_summary(records)
+        return directory.write_summary(records)
+
+
+#: File descriptors of the study locks this process holds: closed in a forked child (a worker),
+#: so that only this process holds them, and a worker left running cannot keep a study locked.
+_HELD: set[int] = set()
+
+
+def _forget_held() -> None:
+    for fd in _HELD:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_forget_held)
+
+
+def _hold(root: Path, command: str) -> int:
+    """Take the exclusive lock of study directory ``root`` (``flock`` of :data:`LOCK_FILE`, which
+    the system releases when the process ends, however it ends) and write the holder into it:
+    pid, host, command. Return the lock's file descriptor.
+
+    Raises
+    ------
+    StudyError
+        Another command holds the study (the message names it), or the lock cannot be taken.
+    """
+    import fcntl
+
+    lock = root / LOCK_FILE
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise StudyError(f"{lock}: cannot open the study's lock file: {exc.strerror}") from None
+    deadline = time.monotonic() + _HOLDER_WAIT
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            break
+        except BlockingIOError:
+            holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip()
+            if holder or time.monotonic() > deadline:  # else its holder is about to name itself
+                os.close(fd)
+                raise StudyError(f"{root} is in use by another command ({holder or 'unnamed'}); "
+                                 "wait for it to end, or use another --out directory") from None
+            time.sleep(0.01)
+        except OSError as exc:  # a file system without locks
+            os.close(fd)
+            raise StudyError(f"{lock}: cannot lock the study directory: {exc.strerror}") from None
+    _HELD.add(fd)
+    name = " ".join(command.split("\n"))
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()} on host {socket.gethostname()}: {name}\n".encode(), 0)
+    return fd
+
+
+def _release(fd: int) -> None:
+    """Leave a study: the lock file emptied (a holder is only named while it holds it), unlocked."""
+    _HELD.discard(fd)
+    with contextlib.suppress(OSError):
+        os.ftruncate(fd, 0)
+    os.close(fd)
 
 
 class _progress:
