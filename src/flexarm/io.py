@@ -10,11 +10,10 @@ when complete, so a failure or Ctrl-C never leaves a partial or damaged output.
 from __future__ import annotations
 
 import contextlib
-import functools
 import glob
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -98,11 +97,12 @@ def check_directory(target: str | os.PathLike) -> Path:
 def atomic_path(target: str | os.PathLike, *, remove_stale: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` on success only.
 
-    The temporary file is ``.NAME.PID-RANDOM.part`` (RANDOM: the characters
-    :func:`tempfile.mkstemp` chooses); leftovers of processes that no longer
-    exist (killed while writing ``target``) are removed first (:func:`remove_stale_parts`),
-    unless ``remove_stale`` is false (a writer of many files into one directory, which cleans
-    it once: the search lists the whole directory).
+    The temporary file is ``.NAME.PID-RANDOM.part`` (RANDOM: 16 hexadecimal digits); leftovers
+    of processes that no longer exist (killed while writing ``target``) are removed first
+    (:func:`remove_stale_parts`), unless ``remove_stale`` is false (a writer of many files into
+    one directory, which cleans it once: the search lists the whole directory). Its name is
+    chosen before it is created, so that an exception at any point after its creation (a
+    signal, raised as one, arrives between any two lines) removes it.
 
     Raises
     ------
@@ -112,15 +112,12 @@ def atomic_path(target: str | os.PathLike, *, remove_stale: bool = True) -> Iter
     target = check_destination(target)
     if remove_stale:
         remove_stale_parts(target.parent, target.name)
+    tmp_path = target.with_name(f".{target.name}.{os.getpid()}-{secrets.token_hex(8)}{PART_SUFFIX}")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}-", suffix=PART_SUFFIX,
-                                   dir=target.parent)
-    except OSError as exc:
-        raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
-    tmp_path = Path(tmp)
-    try:
+        try:  # the usual mode of a new file: 0666 less the umask
+            os.close(os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except OSError as exc:
+            raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
         yield tmp_path
         os.replace(tmp_path, target)
     except BaseException:
@@ -162,13 +159,6 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # another user's process
         return True
     return True
-
-
-@functools.cache
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def format_for(path: str | os.PathLike, fmt: str | None = None) -> Format:
