@@ -720,3 +720,50 @@ def test_an_edited_or_foreign_record_is_computed_again(tmp_path):
     assert len(messages) == 2 and all("checksum does not match" in m and "computed again" in m for m in messages)
     assert "1.json" in messages[0] and "2.json" in messages[1]
 
+
+def _children(pid: int) -> list[int]:
+    """The live (not zombie) processes whose parent is ``pid``."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers end with their parent on Linux")
+def test_local_workers_end_with_a_killed_batch(tmp_path):
+    """Issue 25.9: after kill -9 of `flexarm batch`, no forked worker stays behind (blocked on
+    its queue for ever, holding the study), and the study is free again."""
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "flexarm.cli", "batch", "--scenario", "sim1", "--path", "D", "--runs", "400",
+           "--seed", "9", "--out", str(out), "--scheduler", "local", "--workers", "3"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_records(out, 20)
+        workers = _children(proc.pid)
+    finally:
+        proc.kill()
+        proc.wait()
+    try:
+        assert len(workers) == 2
+        deadline = time.monotonic() + 5
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(map(_alive, workers))
+    finally:
+        for pid in filter(_alive, workers):  # not to leave them behind when this test fails
+            os.kill(pid, signal.SIGKILL)
+    with pytest.raises(StudyError, match="different study"):  # not "in use": nobody holds it
+        serial(Study("sim1", ("D",), runs=400, seed=10), out)
+

@@ -1,15 +1,20 @@
 """Outputs and input sizes under faults (issue 25.9, 25.10): a signal between a temporary file's
-creation and its rename."""
+creation and its rename, a CSV's metadata file that cannot be written, a symbolic link as the
+output, path files and seed lists too large to hold."""
 
 from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 
-from flexarm import cli
-from flexarm.io import PART_SUFFIX, atomic_path
+from flexarm import cli, paths
+from flexarm.batch import Study
+from flexarm.errors import EstimatorError, InputFileError
+from flexarm.estimators import MAX_SEEDS, parse_seeds
+from flexarm.io import PART_SUFFIX, atomic_path, check_destination
 
 
 def test_a_signal_right_after_the_temporary_file_is_created_leaves_none(tmp_path, monkeypatch):
@@ -35,3 +40,68 @@ def test_a_signal_right_after_the_temporary_file_is_created_leaves_none(tmp_path
         signal.signal(signal.SIGTERM, old)
     assert list(tmp_path.iterdir()) == []
 
+
+def test_a_csv_whose_metadata_file_cannot_be_written_is_refused_before_the_run(tmp_path, monkeypatch, capsys):
+    """Issue 25.9: `--out x.csv` with a directory x.csv.json: refused before anything is computed."""
+    (tmp_path / "x.csv.json").mkdir()
+    with pytest.raises(InputFileError, match=r"x\.csv\.json: is a directory"):
+        check_destination(tmp_path / "x.csv")
+
+    def computed(*args, **kwargs):
+        raise AssertionError("the run was computed")
+
+    monkeypatch.setattr("flexarm.simulation.record", computed)
+    status = cli.main(["run", "--scenario", "sim1", "--path", "A", "--out", str(tmp_path / "x.csv")])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.splitlines()) == 1 and "x.csv.json: is a directory" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.csv.json"]
+
+
+@pytest.mark.parametrize("existing", [True, False])
+def test_an_output_given_as_a_symbolic_link_writes_its_target(tmp_path, existing):
+    """Issue 25.9: the link is kept, the file it points to written (also when it does not exist yet)."""
+    (tmp_path / "real").mkdir()
+    target = tmp_path / "real" / "run.nc"
+    if existing:
+        target.write_text("previous")
+    link = tmp_path / "run.nc"
+    link.symlink_to(target)
+    with atomic_path(link) as tmp:
+        assert tmp.parent == target.parent  # beside the target: the rename stays on its file system
+        tmp.write_text("new")
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert target.read_text() == "new" and sorted(p.name for p in tmp_path.rglob("*")) == ["real", "run.nc", "run.nc"]
+
+
+def test_a_path_file_larger_than_the_limit_is_refused(tmp_path, monkeypatch):
+    """Issue 25.9: a path file's size is bounded before it is read whole."""
+    path = tmp_path / "long.csv"
+    path.write_text("t,x,z\n" + "".join(f"{i},1.5,0.6\n" for i in range(100)))
+    monkeypatch.setattr(paths, "MAX_PATH_FILE_CHARS", path.stat().st_size - 1)
+    with pytest.raises(InputFileError, match=rf"long\.csv: more than {path.stat().st_size - 1} characters"):
+        paths.csv_path(path)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_dev_zero_as_a_path_file_is_refused_at_once(tmp_path):
+    """Issue 25.9: /dev/zero (through a .csv link) grew the memory without bound, in the path
+    reader and in a study's sha256 of its path files."""
+    zero = tmp_path / "zero.csv"
+    zero.symlink_to("/dev/zero")
+    t0 = time.monotonic()
+    for make in (lambda: paths.csv_path(zero), lambda: Study("sim1", (str(zero),), runs=1)):
+        with pytest.raises(InputFileError, match=f"zero.csv: more than {paths.MAX_PATH_FILE_CHARS} characters"):
+            make()
+    assert time.monotonic() - t0 < 5
+
+
+def test_too_many_seeds_are_refused_in_one_line(capsys):
+    """Issue 25.9: `score --seeds 0-100000000000` said "out of memory"."""
+    assert cli.main(["score", "--seeds", "0-100000000000"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"flexarm score: error: seeds '0-100000000000': more than {MAX_SEEDS} seeds, the most of one score\n"
+    with pytest.raises(EstimatorError, match=f"more than {MAX_SEEDS}"):
+        parse_seeds(range(10**11))
+    with pytest.raises(EstimatorError, match=f"more than {MAX_SEEDS}"):
+        parse_seeds(f"0-{MAX_SEEDS - 1},{MAX_SEEDS}")
+    assert parse_seeds(f"0-{MAX_SEEDS - 1}") == list(range(MAX_SEEDS))

@@ -4,7 +4,8 @@ Each format reads back into the same dataset (:func:`read_dataset`); docs/format
 describes the files.
 
 Every file is written to a temporary file beside its destination and renamed into place only
-when complete, so a failure or Ctrl-C never leaves a partial or damaged output.
+when complete, so a failure or Ctrl-C never leaves a partial or damaged output. A destination
+given as a symbolic link is the file it points to: that file is written, the link kept.
 """
 
 from __future__ import annotations
@@ -45,14 +46,22 @@ def _file_name(target: str | os.PathLike) -> Path:
 
 
 def check_destination(target: str | os.PathLike) -> Path:
-    """Refuse, before any work, an output whose directory is missing or not writable.
+    """Refuse, before any work, an output whose directory is missing or not writable; return
+    the file to write: ``target``, or the file a symbolic link ``target`` points to (written
+    in its place, the link kept). A ``.csv`` run file's metadata file (:func:`sidecar`) is
+    checked too.
 
     Raises
     ------
     InputFileError
-        Naming the file and what is wrong with its directory.
+        Naming the file and what is wrong with it or its directory.
     """
-    target = _file_name(target)
+    given = target = _file_name(target)
+    if target.is_symlink():
+        try:
+            target = target.resolve()
+        except (OSError, RuntimeError) as exc:  # RuntimeError: a loop of links (Python < 3.13)
+            raise InputFileError(f"{target}: cannot follow the symbolic link ({exc})") from None
     directory = target.parent
     if not directory.is_dir():
         raise InputFileError(f"{target}: cannot write, directory {directory} does not exist")
@@ -62,6 +71,8 @@ def check_destination(target: str | os.PathLike) -> Path:
         raise InputFileError(f"{target}: is a directory, not an output file")
     if target.exists() and not target.is_file():  # a device or a pipe: renaming onto it would replace it
         raise InputFileError(f"{target}: is not a regular file (a device, pipe or socket); give a file name")
+    if given.suffix.lower() == ".csv":  # beside the name given, where write_dataset puts it
+        check_destination(sidecar(given))
     return target
 
 

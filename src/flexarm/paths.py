@@ -18,6 +18,7 @@ import copy
 import csv
 import dataclasses
 import inspect
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
@@ -64,6 +65,10 @@ HOLD_BEFORE, HOLD_AFTER = 0.2, 0.5
 #: Most samples a path may have: at 1 ms, 2000 s of motion, whose signals and intermediate
 #: arrays take about 1.3 GB; a longer path is almost surely a unit mistake in a file.
 MAX_SAMPLES = 2_000_000
+#: Most characters of a CSV path file (10 MB of ASCII, some 300 000 waypoints, more than a
+#: spline fit takes in reasonable time): a larger file (or a device such as /dev/zero) is
+#: refused before it fills the memory.
+MAX_PATH_FILE_CHARS = 10_000_000
 
 #: Smallest |det J| / (l1 l2) accepted on a tcp path: closer to a stretched or folded arm the
 #: inverse kinematics and its derivatives blow up.
@@ -664,13 +669,14 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
     are absolute and must start at ``t >= 0`` and strictly increase; the tcp is held at the first
     point from 0 until the first time.
 
-    The file may start with a UTF-8 byte-order mark (as spreadsheet programs write it). When the
-    path is sampled, the fitted curve is checked against the waypoints (:func:`check_waypoint_fit`).
+    The file may start with a UTF-8 byte-order mark (as spreadsheet programs write it), and has
+    at most :data:`MAX_PATH_FILE_CHARS` characters. When the path is sampled, the fitted curve
+    is checked against the waypoints (:func:`check_waypoint_fit`).
 
     Raises
     ------
     InputFileError
-        Missing file, wrong header, a non-numeric or missing value (names the line).
+        Missing file, too large a file, wrong header, a non-numeric or missing value (names the line).
     PathError
         Fewer than two points, or times not increasing (names the line).
     """
@@ -679,7 +685,10 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
     _elbow(elbow, what)
     try:
         with file.open(newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
+            text = fh.read(MAX_PATH_FILE_CHARS + 1)  # no more: a huge file or /dev/zero would fill the memory
+        if len(text) > MAX_PATH_FILE_CHARS:
+            raise InputFileError(f"{what}: more than {MAX_PATH_FILE_CHARS} characters, the most a path file has")
+        rows = list(csv.reader(io.StringIO(text, newline="")))
     except FileNotFoundError:
         raise InputFileError(f"{what}: not found") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -13,7 +13,7 @@
     kernels in memory (a few ms) instead of importing numba and flexarm afresh (~1 s
     of CPU each, on the very cores the study runs on). This process keeps computing beside the
     workers, taking single items from the end of the queue while they take chunks from its
-    front, sized as they are taken, so no core waits and all finish within a run or two. A worker that dies is replaced and its chunks computed again.
+    front, sized as they are taken, so no core waits and all finish within a run or two. A worker that dies is replaced and its chunks computed again. On Linux the workers end with this process, however it ends (even by SIGKILL).
 an address (``"tcp://host:8786"``)
     A running Dask scheduler (``dask.distributed``). The first item runs here, the others on
     the cluster's workers; a cluster without workers for ``worker_timeout`` seconds, a lost
@@ -249,7 +249,7 @@ class _LocalPool:
             # none of them holds a lock the workers need; they only run run_chunk.
             warnings.filterwarnings("ignore", message=".*fork.*", category=DeprecationWarning)
             self.pool = ProcessPoolExecutor(self.n, mp_context=self.context, initializer=_worker_init,
-                                            initargs=(os.getcwd(),))
+                                            initargs=(os.getcwd(), os.getpid()))
 
     def map(self, fn: Callable[[Any], Any], payload: bytes, items: list[Any]) -> Iterator[Any]:
         self._restart()
@@ -299,15 +299,36 @@ class _LocalPool:
                 wait(pending, return_when=FIRST_COMPLETED)
 
 
-def _worker_init(directory: str) -> None:
+def _worker_init(directory: str, parent: int) -> None:
     """A local worker process: Ctrl-C is the client's to handle (it stops the workers);
-    SIGTERM and SIGHUP end the worker; the client's current directory first on sys.path (as
+    SIGTERM and SIGHUP end the worker; it ends with the client ``parent``, however that ends
+    (:func:`_end_with_parent`); the client's current directory first on sys.path (as
     ``python -m`` has it), so that users' modules there are found by spawned workers too."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    _end_with_parent(parent)
     if directory not in sys.path:
         sys.path.insert(0, directory)
+
+
+#: ``prctl`` option of Linux: the signal a process gets when its parent ends (<linux/prctl.h>).
+_PR_SET_PDEATHSIG = 1
+
+
+def _end_with_parent(parent: int) -> None:
+    """On Linux, have the kernel kill this process when its parent (the client, pid ``parent``)
+    ends, even by SIGKILL, which leaves it no chance to stop its workers: a worker would
+    otherwise wait on its task queue for ever. A parent gone before that (its pid no longer
+    this process's parent), this process ends at once. (The signal comes when the parent's
+    thread that started the pool ends: the one iterating :func:`map_runs`.) Elsewhere nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 def _stop(pool: ProcessPoolExecutor, *, kill: bool) -> None:

@@ -13,7 +13,7 @@ import csv
 import math
 import os
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Sequence, Sized
 from functools import partial
 from pathlib import Path
 
@@ -35,6 +35,7 @@ __all__ = [
     "DEFAULT_ESTIMATORS",
     "DEFAULT_SCENARIOS",
     "CHI2_95",
+    "MAX_SEEDS",
 ]
 
 #: Columns of a score row (and of the CSV written by ``flexarm score``); ``nees`` and
@@ -44,6 +45,9 @@ COLUMNS = ("estimator", "scenario", "path", "seed", "rmse_mm", "max_mm", "nees",
 #: and smoother (a second or two per record together). ``"all"`` names every built-in.
 DEFAULT_ESTIMATORS = ("motor", "motor-deflection", "ekf", "ekf-cal", "rts-cal")
 DEFAULT_SCENARIOS = ("sim1", "sim2", "sim3", "sim4", "sim5")
+#: Most seeds of one score: each is a row per estimator, scenario and path held in memory, and
+#: 10 000 seeds of the default estimators, scenarios and paths compute for days.
+MAX_SEEDS = 10_000
 #: The 95 % quantile of the chi-square distribution with 2 degrees of freedom, ``-2 ln 0.05``:
 #: a sample is within the 95 % ellipse of its covariance when its NEES is at most this.
 CHI2_95 = -2.0 * math.log(0.05)
@@ -68,7 +72,8 @@ def parse_seeds(spec: int | str | Iterable[int]) -> list[int]:
     Raises
     ------
     EstimatorError
-        Anything else, a negative seed, a descending range or a repeated seed.
+        Anything else, a negative seed, a descending range, a repeated seed, or more than
+        :data:`MAX_SEEDS` seeds.
     """
     if isinstance(spec, str):
         seeds: list[int] = []
@@ -79,8 +84,12 @@ def parse_seeds(spec: int | str | Iterable[int]) -> list[int]:
             lo, hi = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
             if hi < lo:
                 raise EstimatorError(f"seeds {spec!r}: range {lo}-{hi} is descending")
+            if len(seeds) + hi - lo + 1 > MAX_SEEDS:
+                raise EstimatorError(f"seeds {spec!r}: more than {MAX_SEEDS} seeds, the most of one score")
             seeds.extend(range(lo, hi + 1))
     else:
+        if isinstance(spec, Sized) and len(spec) > MAX_SEEDS:  # before a list of them is made
+            raise EstimatorError(f"seeds: {len(spec)} of them, more than {MAX_SEEDS}, the most of one score")
         seeds = _items(spec, "seeds") if not isinstance(spec, int) else [spec]
     for s in seeds:
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
