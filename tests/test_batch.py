@@ -767,3 +767,61 @@ def test_local_workers_end_with_a_killed_batch(tmp_path):
     with pytest.raises(StudyError, match="different study"):  # not "in use": nobody holds it
         serial(Study("sim1", ("D",), runs=400, seed=10), out)
 
+
+@pytest.mark.parametrize("address, hint", [("tls://127.0.0.1:1", "TLS certificates"),
+                                           ("ucx://127.0.0.1:1", "distributed-ucxx")])
+def test_a_scheduler_address_dask_cannot_connect_to_is_one_line(tmp_path, capsys, address, hint):
+    """Issue 25.7: tls:// without certificates, ucx:// without its package: not a TypeError."""
+    status = cli.main(["batch", "--scenario", "sim1", "--path", "A", "--runs", "1", "--out", str(tmp_path / "s"),
+                       "--scheduler", address])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"flexarm batch: error: cannot connect to the Dask scheduler at '{address}': ") and hint in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_scheduler_killed_mid_batch_is_one_line(tmp_path, capfd):
+    """Issue 25.7: a lost scheduler: the ClusterError, and none of Dask's ERROR log with tracebacks
+    (distributed.client has its own level and logs as the client closes)."""
+    import logging
+
+    import distributed  # noqa: F401 (its loggers configured)
+
+    class Records(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__()
+            self.records: list[logging.LogRecord] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.records.append(record)
+
+    logged = Records()  # what reaches Dask's handlers (this process's stderr is not the test's)
+    logging.getLogger("distributed").addHandler(logged)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    cluster = ("import time; from distributed import LocalCluster; "  # scheduler and a worker thread: one process
+               f"c = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host='127.0.0.1', "
+               f"scheduler_port={port}, dashboard_address=None); time.sleep(600)")
+    scheduler = subprocess.Popen([sys.executable, "-c", cluster], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out = tmp_path / "s"
+    try:
+        def kill_scheduler():
+            _wait_for_records(out, 5)
+            scheduler.kill()
+
+        killer = threading.Thread(target=kill_scheduler)
+        killer.start()
+        capfd.readouterr()
+        status = cli.main(["batch", "--scenario", "sim1", "--path", "D", "--runs", "300", "--out", str(out),
+                           "--scheduler", address, "--worker-timeout", "30"])
+        killer.join()
+        err = capfd.readouterr().err
+    finally:
+        logging.getLogger("distributed").removeHandler(logged)
+        scheduler.kill()
+        scheduler.wait()
+    assert status == 1 and err == f"flexarm batch: error: lost the connection to the Dask scheduler " \
+                                  f"'{address}'; the finished runs are recorded: run the same command again\n"
+    assert [r.getMessage() for r in logged.records if r.levelno >= logging.WARNING] == []

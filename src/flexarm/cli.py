@@ -677,7 +677,10 @@ _DASK_LOGGERS = ("distributed", "tornado")
 
 @contextlib.contextmanager
 def _quiet_dask(args: argparse.Namespace) -> Iterator[None]:
-    """On a Dask cluster, Dask's logging down to critical messages (all of it with --debug)."""
+    """On a Dask cluster, Dask's logging down to critical messages (all of it with --debug):
+    every logger of theirs, since Dask's configuration gives some their own level
+    (``distributed.client``: a lost scheduler is logged there, with tracebacks, as the client
+    closes)."""
     if args.debug or args.scheduler in ("serial", "local"):
         yield
         return
@@ -685,14 +688,16 @@ def _quiet_dask(args: argparse.Namespace) -> Iterator[None]:
 
     import distributed  # noqa: F401 (configures its loggers on import: before they are changed)
 
-    levels = {name: logging.getLogger(name).level for name in _DASK_LOGGERS}
-    for name in _DASK_LOGGERS:
-        logging.getLogger(name).setLevel(logging.CRITICAL)
+    loggers = [logging.getLogger(name) for name in list(logging.root.manager.loggerDict)
+               if name.partition(".")[0] in _DASK_LOGGERS]
+    levels = {logger: logger.level for logger in loggers}
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL)
     try:
         yield
     finally:
-        for name, level in levels.items():
-            logging.getLogger(name).setLevel(level)
+        for logger, level in levels.items():
+            logger.setLevel(level)
 
 
 def _command(argv: Sequence[str]) -> str | None:

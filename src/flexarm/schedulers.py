@@ -63,6 +63,13 @@ _MAX_WORKERS_PER_CORE = 4
 #: Times a local pool may lose a worker process before the work stops (a run that kills its
 #: process, e.g. by exhausting the memory, would otherwise be retried for ever).
 _MAX_POOL_BREAKS = 3
+#: What a ``TypeError`` of ``distributed.Client`` means, by protocol of the address.
+_PROTOCOL_HINTS = {
+    "tls": "a tls:// address needs TLS certificates in Dask's configuration (distributed.comm.tls: "
+           "ca-file, client.cert, client.key; docs.dask.org, 'TLS/SSL')",
+    "ucx": "this installation of distributed cannot connect over UCX (it needs the distributed-ucxx "
+           "package); give the scheduler's tcp:// address",
+}
 #: How to make a module importable on workers (part of the messages that say it is not).
 IMPORT_HINT = (
     "make the module importable there: local workers import from the client's current "
@@ -141,6 +148,10 @@ class Runner:
                 self.client = Client(self.scheduler, timeout="10s")
             except (OSError, TimeoutError, ValueError) as exc:
                 raise StudyError(f"cannot reach the Dask scheduler at {self.scheduler!r}: {exc}") from None
+            except TypeError as exc:  # Dask cannot make a connection of the address's protocol
+                protocol = self.scheduler.partition("://")[0]
+                raise StudyError(f"cannot connect to the Dask scheduler at {self.scheduler!r}: "
+                                 f"{_PROTOCOL_HINTS.get(protocol, exc)}") from None
         return self
 
     def __exit__(self, *exc: object) -> None:
