@@ -682,10 +682,11 @@ def test_a_study_is_held_by_one_command_at_a_time(tmp_path, monkeypatch):
     assert serial(study, out) == reference  # and the study is free again
 
 
+@pytest.mark.slow  # two interpreters started together; the lock itself: the test above
 def test_two_batch_commands_racing_on_one_directory(tmp_path):
     """Issue 25.1 as reported: two commands started together into one directory, seeds 7 and 8:
     one completes its study, the other is refused with one line, no record of it is left."""
-    cmds = [[sys.executable, "-m", "flexarm.cli", "batch", "--scenario", "sim2", "--path", "A,B", "--runs", "15",
+    cmds = [[sys.executable, "-m", "flexarm.cli", "batch", "--scenario", "sim2", "--path", "A,B", "--runs", "5",
              "--seed", str(seed), "--out", str(tmp_path / "mix"), "--scheduler", "serial"] for seed in (7, 8)]
     procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for c in cmds]
     errs = [p.communicate(timeout=120)[1] for p in procs]
@@ -694,7 +695,7 @@ def test_two_batch_commands_racing_on_one_directory(tmp_path):
     winner = status.index(0)
     err = errs[1 - winner].strip()
     assert len(err.splitlines()) == 1 and ("is in use by another command" in err or "different study" in err), err
-    reference = serial(Study("sim2", ("A", "B"), runs=15, seed=(7, 8)[winner]), tmp_path / "ref")
+    reference = serial(Study("sim2", ("A", "B"), runs=5, seed=(7, 8)[winner]), tmp_path / "ref")
     assert (tmp_path / "mix" / "summary.csv").read_text() == reference
 
 

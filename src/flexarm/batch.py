@@ -531,10 +531,10 @@ class _Directory:
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def store(self, record: dict[str, Any], data: bytes | None) -> None:
-        """Write a run's record (and signals) by write-then-rename: a killed process leaves
-        either the whole file or none; the record carries its checksum. Not synced to disk (a few ms a run): after a power cut
-        a record may be empty, and is then computed again (:meth:`_check`). The directory
-        was cleaned of stale temporary files when opened."""
+        """Write a run's record (with its checksum) and signals by write-then-rename: a killed
+        process leaves either the whole file or none. Not synced to disk (a few ms a run): after
+        a power cut a record may be empty, and is then computed again (:meth:`_check`). The
+        directory was cleaned of stale temporary files when opened."""
         k, r = record["path_index"], record["run"]
         if data is not None:
             with atomic_path(self._signals(k, r), remove_stale=False) as tmp:
@@ -726,7 +726,7 @@ def _hold(root: Path, command: str) -> int:
             os.close(fd)
             raise StudyError(f"{lock}: cannot lock the study directory: {exc.strerror}") from None
     _HELD.add(fd)
-    name = " ".join(command.split("\n"))
+    name = " ".join(command.splitlines())  # the holder in one line
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"pid {os.getpid()} on host {socket.gethostname()}: {name}\n".encode(), 0)
     return fd

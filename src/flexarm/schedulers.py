@@ -13,7 +13,9 @@
     kernels in memory (a few ms) instead of importing numba and flexarm afresh (~1 s
     of CPU each, on the very cores the study runs on). This process keeps computing beside the
     workers, taking single items from the end of the queue while they take chunks from its
-    front, sized as they are taken, so no core waits and all finish within a run or two. A worker that dies is replaced and its chunks computed again. On Linux the workers end with this process, however it ends (even by SIGKILL).
+    front, sized as they are taken, so no core waits and all finish within a run or two. A
+    worker that dies is replaced and its chunks computed again. On Linux the workers end with
+    this process, however it ends (even by SIGKILL).
 an address (``"tcp://host:8786"``)
     A running Dask scheduler (``dask.distributed``). The first item runs here, the others on
     the cluster's workers; a cluster without workers for ``worker_timeout`` seconds, a lost
@@ -337,7 +339,7 @@ def _end_with_parent(parent: int) -> None:
         return
     import ctypes
 
-    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
     if os.getppid() != parent:
         os._exit(1)
 
