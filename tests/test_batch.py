@@ -826,3 +826,20 @@ def test_a_scheduler_killed_mid_batch_is_one_line(tmp_path, capfd):
     assert status == 1 and err == f"flexarm batch: error: lost the connection to the Dask scheduler " \
                                   f"'{address}'; the finished runs are recorded: run the same command again\n"
     assert [r.getMessage() for r in logged.records if r.levelno >= logging.WARNING] == []
+
+
+def test_a_scheduler_lost_before_the_work_is_sent_is_the_same_error():
+    """A scheduler killed while the first run computes here (before the tasks are sent) said
+    "ConnectionPool closing." (distributed's CommClosedError) instead of the lost scheduler."""
+    from distributed.comm.core import CommClosedError
+
+    from flexarm.schedulers import Runner
+
+    class Gone:
+        def nthreads(self):
+            raise CommClosedError("ConnectionPool closing.")
+
+    runner = Runner("tcp://127.0.0.1:1", None, 60.0)
+    runner.client = Gone()
+    with pytest.raises(ClusterError, match="lost the connection to the Dask scheduler 'tcp://127.0.0.1:1'"):
+        list(runner.map(abs, [-1, -2, -3]))

@@ -191,9 +191,12 @@ class Runner:
     # -- a Dask cluster ---------------------------------------------------------------------
 
     def _map_dask(self, payload: bytes, items: list[Any]) -> Iterator[Any]:
-        slots = max(1, sum(self.client.nthreads().values()))
-        futures = [self.client.submit(run_chunk, payload, self.error, c, pure=False)
-                   for c in _chunks(items, slots)]
+        try:
+            slots = max(1, sum(self.client.nthreads().values()))
+            futures = [self.client.submit(run_chunk, payload, self.error, c, pure=False)
+                       for c in _chunks(items, slots)]
+        except OSError:  # distributed's CommClosedError: the scheduler went away since it was reached
+            raise self._lost() from None
         for fut in self._completed(futures):
             yield from self._result(fut)
 
