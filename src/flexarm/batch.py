@@ -392,6 +392,10 @@ class _Directory:
         self.study = study
         self.command = command
         self.settings = {"format": STUDY_FORMAT, "study": study.to_json(), "flexarm_version": __version__}
+        # what a record's checksum includes besides its content: the settings but runs, which a
+        # study grows by, and the flexarm version (hashed once: a resume checks every record)
+        identity = self.settings | {"study": {k: v for k, v in self.settings["study"].items() if k != "runs"}}
+        self.identity = hashlib.sha256(json.dumps(identity, sort_keys=True).encode("utf-8")).hexdigest()
         try:
             check_directory(root)
         except InputFileError as exc:
@@ -523,11 +527,9 @@ class _Directory:
         return record, None
 
     def _checksum(self, record: dict[str, Any]) -> str:
-        """sha256 of a record's content (its ``checksum`` left out) and of the study's identity
-        (its settings but ``runs``, which a study grows by, and the flexarm version)."""
-        identity = self.settings | {"study": {k: v for k, v in self.settings["study"].items() if k != "runs"}}
+        """sha256 of a record's content (its ``checksum`` left out) and of the study's identity."""
         content = {k: v for k, v in record.items() if k != "checksum"}
-        text = json.dumps([identity, content], sort_keys=True, separators=(",", ":"))
+        text = json.dumps([self.identity, content], sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def store(self, record: dict[str, Any], data: bytes | None) -> None:
