@@ -640,3 +640,206 @@ def test_local_pool_takes_items_from_both_ends(n):
     assert sorted(item for item, _ in done) == list(range(n))
     here = sorted(item for item, pid in done if pid == os.getpid())
     assert here[0] == 0 and len(here) > 1 and here[1:] == list(range(here[1], n))
+
+
+def test_a_study_is_held_by_one_command_at_a_time(tmp_path, monkeypatch):
+    """Issue 25.1: a second batch into a directory in use is refused, naming the holder, before
+    it writes anything, whatever its settings; the holder's study is the undisturbed one."""
+    import flexarm.batch as batch_module
+
+    study = Study("sim2", ("A",), runs=3, seed=7)
+    reference = serial(study, tmp_path / "ref")
+    started, go_on = threading.Event(), threading.Event()
+    run_one = batch_module.run_one
+
+    def held_at_its_first_run(s, key):
+        started.set()
+        assert go_on.wait(60)
+        return run_one(s, key)
+
+    monkeypatch.setattr(batch_module, "run_one", held_at_its_first_run)
+    out, result = tmp_path / "s", {}
+    holder = threading.Thread(target=lambda: result.update(summary=batch(
+        study, out, scheduler="serial", progress=False, command="flexarm batch --seed 7")))
+    holder.start()
+    try:
+        assert started.wait(60)
+        before = sorted(p.name for p in out.rglob("*"))
+        for other in (Study("sim2", ("A",), runs=3, seed=8), study):  # another study, or the same
+            with pytest.raises(StudyError) as refused:
+                batch(other, out, scheduler="serial", progress=False)
+            message = str(refused.value)
+            assert f"{out} is in use by another command (pid {os.getpid()} on host {socket.gethostname()}: " \
+                   "flexarm batch --seed 7)" in message and "\n" not in message
+        assert sorted(p.name for p in out.rglob("*")) == before
+    finally:
+        go_on.set()
+        holder.join()
+    assert result["summary"].read_text() == reference
+    assert json.loads((out / "study.json").read_text())["study"]["seed"] == 7
+    assert (out / "study.lock").read_text() == ""  # released: nobody named
+    monkeypatch.undo()
+    assert serial(study, out) == reference  # and the study is free again
+
+
+@pytest.mark.slow  # two interpreters started together; the lock itself: the test above
+def test_two_batch_commands_racing_on_one_directory(tmp_path):
+    """Issue 25.1 as reported: two commands started together into one directory, seeds 7 and 8:
+    one completes its study, the other is refused with one line, no record of it is left."""
+    cmds = [[sys.executable, "-m", "flexarm.cli", "batch", "--scenario", "sim2", "--path", "A,B", "--runs", "5",
+             "--seed", str(seed), "--out", str(tmp_path / "mix"), "--scheduler", "serial"] for seed in (7, 8)]
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for c in cmds]
+    errs = [p.communicate(timeout=120)[1] for p in procs]
+    status = [p.returncode for p in procs]
+    assert sorted(status) == [0, 2], errs
+    winner = status.index(0)
+    err = errs[1 - winner].strip()
+    assert len(err.splitlines()) == 1 and ("is in use by another command" in err or "different study" in err), err
+    reference = serial(Study("sim2", ("A", "B"), runs=5, seed=(7, 8)[winner]), tmp_path / "ref")
+    assert (tmp_path / "mix" / "summary.csv").read_text() == reference
+
+
+def test_an_edited_or_foreign_record_is_computed_again(tmp_path):
+    """Issue 25.1: a record carries a checksum of its content and of the study: a hand-edited
+    record, or one of another seed's study in its place, is recomputed with a warning."""
+    study = Study("sim1", ("C",), runs=3, seed=2)
+    out = tmp_path / "s"
+    reference = serial(study, out)
+    (out / "summary.csv").unlink()
+    edited = out / "records" / "0" / "1.json"
+    record = json.loads(edited.read_text())
+    assert len(record["checksum"]) == 64
+    record["tcp_err_max_mm"] *= 0.5  # a better result by hand
+    edited.write_text(json.dumps(record))
+    serial(Study("sim1", ("C",), runs=3, seed=3), tmp_path / "other")
+    foreign = json.loads((tmp_path / "other" / "records" / "0" / "2.json").read_text())
+    foreign["seed"] = study.seeds(2)[0]  # passes for this study's run but for its checksum
+    (out / "records" / "0" / "2.json").write_text(json.dumps(foreign))
+    with pytest.warns(FlexarmWarning) as caught:
+        assert serial(study, out) == reference
+    messages = sorted(str(w.message) for w in caught if issubclass(w.category, FlexarmWarning))
+    assert len(messages) == 2 and all("checksum does not match" in m and "computed again" in m for m in messages)
+    assert "1.json" in messages[0] and "2.json" in messages[1]
+
+
+def _children(pid: int) -> list[int]:
+    """The live (not zombie) processes whose parent is ``pid``."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers end with their parent on Linux")
+def test_local_workers_end_with_a_killed_batch(tmp_path):
+    """Issue 25.9: after kill -9 of `flexarm batch`, no forked worker stays behind (blocked on
+    its queue for ever, holding the study), and the study is free again."""
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "flexarm.cli", "batch", "--scenario", "sim1", "--path", "D", "--runs", "400",
+           "--seed", "9", "--out", str(out), "--scheduler", "local", "--workers", "3"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_records(out, 20)
+        workers = _children(proc.pid)
+    finally:
+        proc.kill()
+        proc.wait()
+    try:
+        assert len(workers) == 2
+        deadline = time.monotonic() + 5
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(map(_alive, workers))
+    finally:
+        for pid in filter(_alive, workers):  # not to leave them behind when this test fails
+            os.kill(pid, signal.SIGKILL)
+    with pytest.raises(StudyError, match="different study"):  # not "in use": nobody holds it
+        serial(Study("sim1", ("D",), runs=400, seed=10), out)
+
+
+@pytest.mark.parametrize("address, hint", [("tls://127.0.0.1:1", "TLS certificates"),
+                                           ("ucx://127.0.0.1:1", "distributed-ucxx")])
+def test_a_scheduler_address_dask_cannot_connect_to_is_one_line(tmp_path, capsys, address, hint):
+    """Issue 25.7: tls:// without certificates, ucx:// without its package: not a TypeError."""
+    status = cli.main(["batch", "--scenario", "sim1", "--path", "A", "--runs", "1", "--out", str(tmp_path / "s"),
+                       "--scheduler", address])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"flexarm batch: error: cannot connect to the Dask scheduler at '{address}': ") and hint in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_scheduler_killed_mid_batch_is_one_line(tmp_path, capfd):
+    """Issue 25.7: a lost scheduler: the ClusterError, and none of Dask's ERROR log with tracebacks
+    (distributed.client has its own level and logs as the client closes)."""
+    import logging
+
+    import distributed  # noqa: F401 (its loggers configured)
+
+    class Records(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__()
+            self.records: list[logging.LogRecord] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.records.append(record)
+
+    logged = Records()  # what reaches Dask's handlers (this process's stderr is not the test's)
+    logging.getLogger("distributed").addHandler(logged)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    cluster = ("import time; from distributed import LocalCluster; "  # scheduler and a worker thread: one process
+               f"c = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host='127.0.0.1', "
+               f"scheduler_port={port}, dashboard_address=None); time.sleep(600)")
+    scheduler = subprocess.Popen([sys.executable, "-c", cluster], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out = tmp_path / "s"
+    try:
+        def kill_scheduler():
+            _wait_for_records(out, 5)
+            scheduler.kill()
+
+        killer = threading.Thread(target=kill_scheduler)
+        killer.start()
+        capfd.readouterr()
+        status = cli.main(["batch", "--scenario", "sim1", "--path", "D", "--runs", "300", "--out", str(out),
+                           "--scheduler", address, "--worker-timeout", "30"])
+        killer.join()
+        err = capfd.readouterr().err
+    finally:
+        logging.getLogger("distributed").removeHandler(logged)
+        scheduler.kill()
+        scheduler.wait()
+    assert status == 1 and err == f"flexarm batch: error: lost the connection to the Dask scheduler " \
+                                  f"'{address}'; the finished runs are recorded: run the same command again\n"
+    assert [r.getMessage() for r in logged.records if r.levelno >= logging.WARNING] == []
+
+
+def test_a_scheduler_lost_before_the_work_is_sent_is_the_same_error():
+    """A scheduler killed while the first run computes here (before the tasks are sent) said
+    "ConnectionPool closing." (distributed's CommClosedError) instead of the lost scheduler."""
+    from distributed.comm.core import CommClosedError
+
+    from flexarm.schedulers import Runner
+
+    class Gone:
+        def nthreads(self):
+            raise CommClosedError("ConnectionPool closing.")
+
+    runner = Runner("tcp://127.0.0.1:1", None, 60.0)
+    runner.client = Gone()
+    with pytest.raises(ClusterError, match="lost the connection to the Dask scheduler 'tcp://127.0.0.1:1'"):
+        list(runner.map(abs, [-1, -2, -3]))

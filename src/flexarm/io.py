@@ -4,17 +4,17 @@ Each format reads back into the same dataset (:func:`read_dataset`); docs/format
 describes the files.
 
 Every file is written to a temporary file beside its destination and renamed into place only
-when complete, so a failure or Ctrl-C never leaves a partial or damaged output.
+when complete, so a failure or Ctrl-C never leaves a partial or damaged output. A destination
+given as a symbolic link is the file it points to: that file is written, the link kept.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import glob
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -47,14 +47,22 @@ def _file_name(target: str | os.PathLike) -> Path:
 
 
 def check_destination(target: str | os.PathLike) -> Path:
-    """Refuse, before any work, an output whose directory is missing or not writable.
+    """Refuse, before any work, an output whose directory is missing or not writable; return
+    the file to write: ``target``, or the file a symbolic link ``target`` points to (written
+    in its place, the link kept). A ``.csv`` run file's metadata file (:func:`sidecar`) is
+    checked too.
 
     Raises
     ------
     InputFileError
-        Naming the file and what is wrong with its directory.
+        Naming the file and what is wrong with it or its directory.
     """
-    target = _file_name(target)
+    given = target = _file_name(target)
+    if target.is_symlink():
+        try:
+            target = target.resolve()
+        except (OSError, RuntimeError) as exc:  # RuntimeError: a loop of links (Python < 3.13)
+            raise InputFileError(f"{target}: cannot follow the symbolic link ({exc})") from None
     directory = target.parent
     if not directory.is_dir():
         raise InputFileError(f"{target}: cannot write, directory {directory} does not exist")
@@ -64,6 +72,8 @@ def check_destination(target: str | os.PathLike) -> Path:
         raise InputFileError(f"{target}: is a directory, not an output file")
     if target.exists() and not target.is_file():  # a device or a pipe: renaming onto it would replace it
         raise InputFileError(f"{target}: is not a regular file (a device, pipe or socket); give a file name")
+    if given.suffix.lower() == ".csv":  # beside the name given, where write_dataset puts it
+        check_destination(sidecar(given))
     return target
 
 
@@ -99,11 +109,12 @@ def check_directory(target: str | os.PathLike) -> Path:
 def atomic_path(target: str | os.PathLike, *, remove_stale: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` on success only.
 
-    The temporary file is ``.NAME.PID-RANDOM.part`` (RANDOM: the characters
-    :func:`tempfile.mkstemp` chooses); leftovers of processes that no longer
-    exist (killed while writing ``target``) are removed first (:func:`remove_stale_parts`),
-    unless ``remove_stale`` is false (a writer of many files into one directory, which cleans
-    it once: the search lists the whole directory).
+    The temporary file is ``.NAME.PID-RANDOM.part`` (RANDOM: 16 hexadecimal digits); leftovers
+    of processes that no longer exist (killed while writing ``target``) are removed first
+    (:func:`remove_stale_parts`), unless ``remove_stale`` is false (a writer of many files into
+    one directory, which cleans it once: the search lists the whole directory). Its name is
+    chosen before it is created, so that an exception at any point after its creation (a
+    signal, raised as one, arrives between any two lines) removes it.
 
     Raises
     ------
@@ -113,15 +124,12 @@ def atomic_path(target: str | os.PathLike, *, remove_stale: bool = True) -> Iter
     target = check_destination(target)
     if remove_stale:
         remove_stale_parts(target.parent, target.name)
+    tmp_path = target.with_name(f".{target.name}.{os.getpid()}-{secrets.token_hex(8)}{PART_SUFFIX}")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}-", suffix=PART_SUFFIX,
-                                   dir=target.parent)
-    except OSError as exc:
-        raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
-    tmp_path = Path(tmp)
-    try:
+        try:  # the usual mode of a new file: 0666 less the umask
+            os.close(os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except OSError as exc:
+            raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
         yield tmp_path
         os.replace(tmp_path, target)
     except BaseException:
@@ -163,13 +171,6 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # another user's process
         return True
     return True
-
-
-@functools.cache
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def format_for(path: str | os.PathLike, fmt: str | None = None) -> Format:
