@@ -2,6 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import hashlib
+import json
+import os
+import shutil
+import signal
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -9,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import flexarm
-from flexarm import effects
-from flexarm.errors import InputFileError
+from flexarm import cli, effects
+from flexarm.errors import FlexarmWarning, InputFileError
 from flexarm.io import atomic_path, check_destination, format_for, read_dataset, write_dataset
 
 
@@ -85,7 +94,7 @@ def test_every_format_reads_back_the_same_dataset(tmp_path, busy, ext):
 @given(data=st.data())
 def test_any_numbers_read_back_exactly(tmp_path_factory, busy, data):
     tmp = tmp_path_factory.mktemp("numbers")
-    small = busy.isel(t=slice(0, data.draw(st.integers(1, 4))))
+    small = busy.isel(t=slice(0, data.draw(st.integers(1, 4)))).copy(deep=True)  # not a view of busy
     values = st.floats(allow_nan=False, width=64) | st.sampled_from([0.0, -0.0, 5e-324, 1.7976931348623157e308])
     for name in ("P", "acc_meas", "tau_ripple"):
         shape = small[name].shape
@@ -145,9 +154,111 @@ def test_unreadable_run_files(tmp_path, busy):
     for ext, content in ((".nc", b"not netcdf"), (".mat", b"not matlab"), (".csv", b"t,x\n1,2\n")):
         bad = tmp_path / f"bad{ext}"
         bad.write_bytes(content)
-        if ext == ".csv":
-            (tmp_path / "bad.csv.json").write_text('{"variables": {"t": {"dims": ["t"], "attrs": {}, "columns": ["t"]}, '
-                                                    '"P": {"dims": ["t", "axis"], "attrs": {}, "columns": ["P_x", "P_z"]}}}')
+        if ext == ".csv":  # a sidecar that fits the table, whose columns do not fit the sidecar
+            (tmp_path / "bad.csv.json").write_text(json.dumps({
+                "rows": 1, "sha256": hashlib.sha256(content).hexdigest(),
+                "variables": {"t": {"dims": ["t"], "attrs": {}, "columns": ["t"]},
+                              "P": {"dims": ["t", "axis"], "attrs": {}, "columns": ["P_x", "P_z"]}}}))
         with pytest.raises(InputFileError) as exc:
             read_dataset(bad)
         assert str(bad) in str(exc.value) and "\n" not in str(exc.value)
+
+
+@contextlib.contextmanager
+def file_size_limit(nbytes: int):
+    """Files of this process limited to ``nbytes`` (RLIMIT_FSIZE): a write beyond fails as on a
+    full disk, with an OSError from the system (EFBIG), for every library that writes."""
+    resource = pytest.importorskip("resource")
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    old = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # else the kernel stops the process
+    resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, old)
+
+
+@pytest.mark.parametrize("ext", [".nc", ".mat", ".csv"])
+def test_a_full_disk_is_the_systems_oserror_in_every_format(tmp_path, busy, ext):
+    with file_size_limit(64 * 1024), pytest.raises(OSError) as exc:  # the files are about 1 MB
+        write_dataset(busy, tmp_path / f"r{ext}")
+    assert exc.value.errno == errno.EFBIG  # not netCDF4's "RuntimeError: NetCDF: HDF error"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_is_one_line_of_the_command_line(tmp_path, capsys, busy):
+    with file_size_limit(64 * 1024):
+        status = cli.main(["run", "--scenario", "sim1", "--path", "A", "--out", str(tmp_path / "r.nc")])
+    err = capsys.readouterr().err
+    assert status == 1 and err == f"flexarm run: error: [Errno {errno.EFBIG}] {os.strerror(errno.EFBIG)}\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_csv_records_its_rows_and_hash_and_a_foreign_sidecar_is_refused(tmp_path, busy):
+    other = busy.copy(deep=True)
+    other.attrs["seed"] = 9
+    other["P"].values[-1, 0] += 1e-3  # another run of the same length
+    for name, ds in (("mine", busy), ("other", other), ("short", busy.isel(t=slice(0, 500)))):
+        (tmp_path / name).mkdir()
+        write_dataset(ds, tmp_path / name / "r.csv")
+    meta = json.loads((tmp_path / "mine" / "r.csv.json").read_text())
+    assert meta["rows"] == busy.sizes["t"]
+    assert meta["sha256"] == hashlib.sha256((tmp_path / "mine" / "r.csv").read_bytes()).hexdigest()
+    mine = tmp_path / "mine" / "r.csv"
+    for name, match in (("other", "its bytes do not match the SHA-256 that its metadata file r.csv.json records"),
+                        ("short", f"has {busy.sizes['t']} data rows where its metadata file r.csv.json records 500")):
+        shutil.copy(tmp_path / name / "r.csv.json", tmp_path / "mine" / "r.csv.json")
+        with pytest.raises(InputFileError, match="metadata of another run") as exc:
+            read_dataset(mine)
+        assert str(exc.value).startswith(f"{mine}: {match}") and "\n" not in str(exc.value)
+
+
+def test_a_csv_cut_short_or_changed_is_refused(tmp_path, busy):
+    f = write_dataset(busy, tmp_path / "r.csv")
+    good = f.read_bytes()
+    lines = good.splitlines(keepends=True)
+    f.write_bytes(b"".join(lines[:1000]))  # the header and 999 rows
+    with pytest.raises(InputFileError, match=f"has 999 data rows where .* records {busy.sizes['t']}"):
+        read_dataset(f)
+    f.write_bytes(good[:-5])  # cut inside the last row
+    with pytest.raises(InputFileError, match="do not match the SHA-256"):
+        read_dataset(f)
+    f.write_bytes(good.replace(b"\n0,", b"\n-0,", 1))  # one number changed, same rows
+    with pytest.raises(InputFileError, match="do not match the SHA-256"):
+        read_dataset(f)
+    f.write_bytes(good)
+    xr.testing.assert_identical(read_dataset(f), busy)
+
+
+def test_an_interrupted_csv_write_never_leaves_a_pair_that_reads(tmp_path, busy, monkeypatch):
+    f = write_dataset(busy, tmp_path / "r.csv")
+    old_csv, old_meta = f.read_bytes(), (tmp_path / "r.csv.json").read_bytes()
+    renamed = []
+    replace = os.replace
+
+    def interrupted_after_first(src, dst):  # Ctrl-C between the two renames
+        if renamed:
+            raise KeyboardInterrupt
+        renamed.append(Path(dst).name)
+        replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", interrupted_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        write_dataset(busy.isel(t=slice(0, 100)), f)
+    monkeypatch.undo()
+    assert renamed == ["r.csv"]  # the CSV first, its sidecar last
+    assert f.read_bytes() != old_csv and (tmp_path / "r.csv.json").read_bytes() == old_meta
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.csv.json"]
+    with pytest.raises(InputFileError, match="has 100 data rows where"):
+        read_dataset(f)
+
+
+def test_a_sidecar_without_its_hash_reads_with_a_warning(tmp_path, busy):
+    f = write_dataset(busy, tmp_path / "r.csv")
+    meta = json.loads((tmp_path / "r.csv.json").read_text())
+    del meta["rows"], meta["sha256"]  # as flexarm wrote it before the check
+    (tmp_path / "r.csv.json").write_text(json.dumps(meta))
+    with pytest.warns(FlexarmWarning, match=r"r\.csv\.json: records no row count and hash of r\.csv"):
+        back = read_dataset(f)
+    xr.testing.assert_identical(back, busy)

@@ -12,16 +12,19 @@ from __future__ import annotations
 import contextlib
 import functools
 import glob
+import hashlib
+import io
 import json
 import os
 import tempfile
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from .errors import FlexarmError, InputFileError
+from .errors import FlexarmError, FlexarmWarning, InputFileError
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -198,7 +201,9 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, fmt: str | None = Non
     path = Path(path)
     kind = format_for(path, fmt)
     if kind == "csv":
-        with atomic_path(path) as tmp, atomic_path(sidecar(path)) as tmp_meta:
+        # the CSV renamed into place first, its sidecar last: interrupted between the two, the
+        # new CSV is beside the old sidecar (or none), whose hash read_dataset then refuses
+        with atomic_path(sidecar(path)) as tmp_meta, atomic_path(path) as tmp:
             _write_csv(ds, tmp, tmp_meta, path.name)
         return path
     with atomic_path(path) as tmp:
@@ -207,7 +212,12 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, fmt: str | None = Non
 
 
 def sidecar(path: str | os.PathLike) -> Path:
-    """The JSON file beside a CSV run file that holds its metadata and units: ``run.csv.json``."""
+    """The JSON file beside a CSV run file that holds its metadata and units: ``run.csv.json``.
+
+    It also records the CSV's number of data rows (``rows``) and the SHA-256 of its bytes
+    (``sha256``), which :func:`read_dataset` checks: a CSV cut short or changed, or a sidecar
+    of another run, is refused.
+    """
     path = Path(path)
     return path.with_name(path.name + ".json")
 
@@ -260,10 +270,17 @@ def _write_nc(ds: xr.Dataset, path: Path) -> None:
 
     Written directly rather than by ``Dataset.to_netcdf``, whose dask-scheduler probe imports
     dask.distributed on every write: 0.15 s of a 1.3 s ``flexarm run``.
+
+    The file is built in memory and written by Python, so that the system's refusal (no space
+    left, a quota, a file size limit) is its OSError, as for the other formats: written by the
+    HDF5 library itself, every such failure is ``RuntimeError: NetCDF: HDF error``. (The
+    in-memory image is a little larger than one written directly: HDF5 grows it in steps of
+    64 KiB.)
     """
     import netCDF4
 
-    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+    nc = netCDF4.Dataset(path, "w", format="NETCDF4", memory=_NC_MEMORY)
+    try:
         for dim, size in ds.sizes.items():
             nc.createDimension(dim, size)
         for name, var in ds.variables.items():
@@ -275,6 +292,14 @@ def _write_nc(ds: xr.Dataset, path: Path) -> None:
                 out[:] = var.values
             out.setncatts(var.attrs)
         nc.setncatts(ds.attrs)
+    finally:
+        image = nc.close()
+    with open(path, "wb") as fh:
+        fh.write(image)
+
+
+#: Initial size of the in-memory NetCDF image [bytes]: any positive size works (HDF5 grows it).
+_NC_MEMORY = 1
 
 
 def _write_mat(ds: xr.Dataset, path: Path) -> None:
@@ -294,16 +319,20 @@ def _write_mat(ds: xr.Dataset, path: Path) -> None:
 
 
 def _write_csv(ds: xr.Dataset, path: Path, meta: Path, name: str) -> None:
-    """The table (header first, one column per signal and label) and its JSON metadata file."""
+    """The table (header first, one column per signal and label) and its JSON metadata file,
+    which records the table's number of rows and the SHA-256 of its bytes (:func:`sidecar`)."""
     names = ["t", *_signals(ds)]
     header = [c for n in names for c in _columns(ds, n)]
     table = np.column_stack([ds[n].values.reshape(ds.sizes["t"], -1) for n in names])
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        np.savetxt(fh, table, delimiter=",", fmt="%.17g", header=",".join(header), comments="")
+    text = io.StringIO(newline="")
+    np.savetxt(text, table, delimiter=",", fmt="%.17g", header=",".join(header), comments="")
+    content = text.getvalue().encode("utf-8")
+    path.write_bytes(content)
     layout = _layout(ds)
     for n in names:
         layout["variables"][n]["columns"] = _columns(ds, n)
-    document = {"description": f"metadata of the flexarm run file {name} (docs/formats.md)", **layout}
+    document = {"description": f"metadata of the flexarm run file {name} (docs/formats.md)",
+                "rows": table.shape[0], "sha256": hashlib.sha256(content).hexdigest(), **layout}
     meta.write_text(json.dumps(document, indent=1) + "\n", encoding="utf-8")
 
 
@@ -364,9 +393,11 @@ def _read_csv(path: Path) -> xr.Dataset:
         layout = json.loads(meta.read_text("utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise InputFileError(f"{meta}: unreadable metadata file ({exc})") from None
-    with open(path, encoding="utf-8-sig") as fh:
-        header = fh.readline().strip().split(",")
-    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8-sig")
+    content = path.read_bytes()
+    _check_csv(path, meta, layout, content)
+    lines = content.decode("utf-8-sig").splitlines()
+    header = lines[0].strip().split(",") if lines else []
+    table = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
     data = {}
     for name, v in layout["variables"].items():
         missing = [c for c in v["columns"] if c not in header]
@@ -374,5 +405,23 @@ def _read_csv(path: Path) -> xr.Dataset:
             raise InputFileError(f"{path}: column(s) {', '.join(missing)} of {meta.name} missing from the header")
         data[name] = table[:, [header.index(c) for c in v["columns"]]]
         v.pop("columns")
-    layout.pop("description", None)
     return _from_layout(layout, data)
+
+
+def _check_csv(path: Path, meta: Path, layout: dict, content: bytes) -> None:
+    """Refuse a CSV whose row count or SHA-256 is not the one its metadata file records.
+
+    A metadata file without them (written by an earlier flexarm) cannot be checked: the CSV is
+    read with a :class:`~flexarm.errors.FlexarmWarning` (docs/formats.md).
+    """
+    if "sha256" not in layout:
+        warnings.warn(f"{meta}: records no row count and hash of {path.name} (written by an earlier flexarm), "
+                      "so the pair cannot be checked; write it again to add them", FlexarmWarning, stacklevel=4)
+        return
+    rows = max(len(content.splitlines()) - 1, 0)  # the lines after the header
+    if rows != layout.get("rows"):
+        raise InputFileError(f"{path}: has {rows} data rows where its metadata file {meta.name} records "
+                             f"{layout.get('rows')!r} (a CSV cut short or changed, or the metadata of another run)")
+    if hashlib.sha256(content).hexdigest() != layout["sha256"]:
+        raise InputFileError(f"{path}: its bytes do not match the SHA-256 that its metadata file {meta.name} "
+                             "records (a CSV changed after writing, or the metadata of another run)")
