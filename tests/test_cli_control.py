@@ -97,6 +97,75 @@ def test_ilc_truth_is_labelled(tmp_path, capsys):
     assert "learnt from: truth (the simulated true tcp: a comparison, not available to a real controller)" in stdout
 
 
+#: An estimator that stops the learning in iteration 3 (its 4th call): it raises, or signals
+#: the process; each call records the --out table as it was then.
+STOPPING_ESTIMATOR = '''
+import os
+import signal
+from pathlib import Path
+
+from flexarm.estimators.baselines import motor
+
+tables = []
+
+
+def make(how):
+    def estimate(inp):
+        tables.append(Path("t.csv").read_text() if Path("t.csv").exists() else None)
+        if len(tables) == 4:
+            if how == "raise":
+                raise ValueError("a bug in iteration 3")
+            os.kill(os.getpid(), getattr(signal, how))
+        return motor(inp)
+    return estimate
+
+
+stops = {how: make(how) for how in ("raise", "SIGINT", "SIGTERM")}
+raise_ = stops["raise"]
+SIGINT = stops["SIGINT"]
+SIGTERM = stops["SIGTERM"]
+'''
+
+
+@pytest.mark.parametrize("how, status, last", [
+    ("raise_", 2, ("flexarm ilc: error: ILC iteration 3: estimator 'stop_ilc_cli:raise_' raised ValueError: "
+                   "a bug in iteration 3")),
+    ("SIGINT", 130, "flexarm ilc: interrupted"),
+    ("SIGTERM", 143, "flexarm ilc: terminated (SIGTERM)"),
+])
+def test_ilc_keeps_the_iterations_done(tmp_path, monkeypatch, capsys, how, status, last):
+    """Stopped in iteration 3 of 6, the runs 0-2 are printed, in --out and in --plot; the table
+    was rewritten after every run (so a kill -9 too leaves the runs done), and one line says why."""
+    (tmp_path / "stop_ilc_cli.py").write_text(STOPPING_ESTIMATOR)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    try:
+        got, stdout, err = run(["ilc", "--scenario", "sim1", "--path", "D", "--iterations", "6", "--estimator",
+                                f"stop_ilc_cli:{how}", "--out", "t.csv", "--plot", "ilc.png"], capsys)
+        tables = sys.modules["stop_ilc_cli"].tables
+    finally:
+        sys.modules.pop("stop_ilc_cli", None)
+    assert got == status and err.splitlines() == [last]
+    lines = stdout.splitlines()
+    assert [line.split()[0] for line in lines[3:6]] == ["0", "1", "2"]  # each run printed
+    assert lines[6:] == ["stopped after iteration 2 of 6: kept iterations 0-2", lines[7], "table -> t.csv",
+                         "plot -> ilc.png"] and lines[7].startswith("true rms error reduced")
+    rows = list(csv.DictReader((tmp_path / "t.csv").open()))
+    assert [r["iteration"] for r in rows] == ["0", "1", "2"]
+    assert (tmp_path / "ilc.png").stat().st_size > 10_000
+    # before run j the table held the runs 0..j-1
+    assert tables[0] is None
+    assert [[r["iteration"] for r in csv.DictReader(t.splitlines())] for t in tables[1:]] == [["0"], ["0", "1"],
+                                                                                               ["0", "1", "2"]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ilc.png", "stop_ilc_cli.py", "t.csv"]
+
+
+def test_ilc_iterations_have_a_limit(capsys):
+    status, stdout, err = run(["ilc", "--scenario", "sim1", "--path", "A", "--iterations",
+                               str(learning.MAX_ITERATIONS + 1)], capsys)
+    assert status == 2 and f"is more than {learning.MAX_ITERATIONS}" in err and stdout == ""
+
+
 @pytest.mark.parametrize("extra, words", [
     (["--estimator", "oracle"], ["unknown estimator 'oracle'"]),
     (["--gain", "2"], ["gain = 2.0: must be in (0, 1]"]),

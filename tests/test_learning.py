@@ -223,3 +223,36 @@ def test_ilc_names_the_iteration_that_diverged():
     unstable = flexarm.scenario("sim1", "A", controller=flexarm.ControllerParameters.nominal().replace(Kd=(50.0, 50.0)))
     with pytest.raises(SimulationError, match="ILC iteration 0: scenario sim1 on path A diverged"):
         flexarm.ilc(unstable, iterations=1)
+
+
+def test_ilc_reports_each_run_as_it_finishes(short_ilc):
+    """on_iteration gets runs 0..j after run j: the rows of the whole learning, one more each
+    time, and the corrections that a learning of j iterations ends with."""
+    partial = []
+    flexarm.ilc(flexarm.scenario("sim1", SHORT, seed=3), iterations=2, estimator="ekf", on_iteration=partial.append)
+    assert [p.iterations for p in partial] == [0, 1, 2]
+    for j, p in enumerate(partial):
+        assert p.rows() == short_ilc.rows()[: j + 1]
+    one = flexarm.ilc(flexarm.scenario("sim1", SHORT, seed=3), iterations=1, estimator="ekf")
+    np.testing.assert_array_equal(partial[1].corrections.qm_ref, one.corrections.qm_ref)
+    np.testing.assert_array_equal(partial[1].corrections.tau_ffw, one.corrections.tau_ffw)
+
+
+def test_ilc_names_the_iteration_whose_estimator_failed():
+    calls = []
+
+    def flaky(inp):
+        calls.append(inp)
+        if len(calls) == 3:
+            raise ValueError("bad luck")
+        return flexarm.estimators.baselines.motor(inp)
+
+    with pytest.raises(EstimatorError, match=r"^ILC iteration 2: estimator .* raised ValueError: bad luck$"):
+        flexarm.ilc(flexarm.scenario("sim1", SHORT), iterations=4, estimator=flaky)
+
+
+def test_ilc_iterations_limit():
+    sc = flexarm.scenario("sim1", SHORT)
+    with pytest.raises(ParameterError, match=f"iterations = {learning.MAX_ITERATIONS + 1}: must be an integer in "
+                                             f"0..{learning.MAX_ITERATIONS}"):
+        flexarm.ilc(sc, iterations=learning.MAX_ITERATIONS + 1)

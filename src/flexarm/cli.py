@@ -15,11 +15,15 @@ import threading
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption
 from .scenarios import MAX_SEED
+
+if TYPE_CHECKING:
+    from .learning import IlcResult
 
 __all__ = ["main"]
 
@@ -384,6 +388,8 @@ def _cmd_score(args: argparse.Namespace) -> int:
 
 
 def _cmd_ilc(args: argparse.Namespace) -> int:
+    """The learning, each run printed (and ``--out`` rewritten) as it finishes; a failure or a
+    signal in a later run keeps the runs done (table, ``--out``, ``--plot``), then is reported."""
     from .io import check_destination
     from .learning import LearningLaw, ilc
 
@@ -396,8 +402,31 @@ def _cmd_ilc(args: argparse.Namespace) -> int:
         figure_format(args.plot)
     law = LearningLaw(gain=args.gain, cutoff=args.cutoff, inverse=args.inverse)
     sc = _scenario_from_args(args)
-    result = ilc(sc, iterations=args.iterations, estimator=args.estimator, law=law)
-    print(result.table())
+    done = None  # the runs finished so far
+
+    def finished(result: IlcResult) -> None:  # each run printed, and the table rewritten, as it finishes
+        nonlocal done
+        if done is None:
+            print("\n".join(result.table_head()))
+        done = result
+        print(result.table_line(result.row(result.iterations)), flush=True)
+        if args.out is not None:
+            result.write_csv(args.out)
+
+    try:
+        ilc(sc, iterations=args.iterations, estimator=args.estimator, law=law, on_iteration=finished)
+    except BaseException:  # an error or a signal in a later run: what is done is kept, then reported
+        if done is not None:
+            print(f"stopped after iteration {done.iterations} of {args.iterations}: kept iterations 0-{done.iterations}")
+            _ilc_outputs(done, args)
+        raise
+    _ilc_outputs(done, args)
+    return 0
+
+
+def _ilc_outputs(result: IlcResult, args: argparse.Namespace) -> None:
+    """The table's last line, its CSV (complete: written again) and the figure of the runs done."""
+    print(result.table_foot())
     if args.out is not None:
         result.write_csv(args.out)
         print(f"table -> {args.out}")
@@ -406,7 +435,6 @@ def _cmd_ilc(args: argparse.Namespace) -> int:
 
         ilc_plot(result, out=args.plot)
         print(f"plot -> {args.plot}")
-    return 0
 
 
 def _scenario_options(p: argparse.ArgumentParser, *, config: bool = False, seed_help: str | None = None) -> None:
@@ -601,15 +629,16 @@ def _score_options(sco: argparse.ArgumentParser) -> None:
 
 def _ilc_options(il: argparse.ArgumentParser) -> None:
     """The options of ``flexarm ilc`` (they give the learning law's defaults)."""
-    from .learning import COLUMNS, LearningLaw
+    from .learning import COLUMNS, MAX_ITERATIONS, LearningLaw
 
     default_law = LearningLaw()
     _scenario_options(il, config=True)
     il.add_argument("--path", metavar="{A,B,C,D,FILE.csv}",
                     help="predefined path A-D, or a CSV file with columns t,x,z (s, m, m); "
                          "needed unless the scenario file gives one")
-    il.add_argument("--iterations", type=_seed, default=10, metavar="N",
-                    help="learning updates, an integer >= 0; N + 1 runs, the first without corrections (default 10)")
+    il.add_argument("--iterations", type=_integer(0, MAX_ITERATIONS), default=10, metavar="N",
+                    help=f"learning updates, an integer in 0..{MAX_ITERATIONS}; N + 1 runs (about 0.2 s each on a "
+                         "predefined path), the first without corrections, each printed as it finishes (default 10)")
     il.add_argument("--estimator", default="ekf", metavar="NAME",
                     help="estimator learnt from: motor, motor-deflection, ekf, ekf-bias or module:callable "
                          "(default ekf); 'truth' learns from the simulated true tcp, a comparison that no real "
@@ -706,7 +735,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Exit status: 0 success; 2 bad input (a FlexarmError, one line on stderr); 1 a run or a
     cluster that failed, or the system refusing (no space left, ...); 130 Ctrl-C; 128 + N
-    signal N (SIGTERM, SIGHUP). Interrupted or terminated, no partial output is left behind.
+    signal N (SIGTERM, SIGHUP). Interrupted or terminated, no partial output is left behind
+    (``flexarm ilc`` keeps complete outputs of the iterations done).
     """
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = _parser(_command(argv))

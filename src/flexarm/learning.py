@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -49,13 +50,14 @@ import numpy as np
 
 from . import estimators, kinematics, simulation
 from .corrections import Corrections
-from .errors import ParameterError, SimulationError
+from .errors import FlexarmError, ParameterError
 from .feedforward import FeedForward, feedforward
 from .parameters import RobotParameters
 from .paths import PathSample
 from .scenarios import Scenario
 
-__all__ = ["ilc", "LearningLaw", "IlcResult", "corrections_for", "iteration_seed", "TRUTH", "TRUTH_LABEL", "COLUMNS"]
+__all__ = ["ilc", "LearningLaw", "IlcResult", "corrections_for", "iteration_seed", "TRUTH", "TRUTH_LABEL", "COLUMNS",
+           "MAX_ITERATIONS"]
 
 #: The estimator name that learns from the simulated true tcp position (a comparison only).
 TRUTH = "truth"
@@ -63,6 +65,11 @@ TRUTH = "truth"
 TRUTH_LABEL = "truth (the simulated true tcp: a comparison, not available to a real controller)"
 #: Columns of :meth:`IlcResult.rows` and of the CSV written by ``flexarm ilc --out``.
 COLUMNS = ("iteration", "seed", "estimator", "est_rms_mm", "est_max_mm", "true_rms_mm", "true_max_mm")
+#: Most learning updates of one :func:`ilc` (``iterations``): the learning converges in about
+#: ``1 / gain`` runs (the predefined paths reach their floor within 10 at the default gain 0.5),
+#: so 1000 is enough for a gain of 0.001; on a predefined path that is 1001 runs of about 0.2 s
+#: each (3-4 minutes) and 2 x 1001 x 3300 recorded errors (53 MB).
+MAX_ITERATIONS = 1000
 #: Derivatives of the arm-reference correction the feed-forward needs (docs/model.md section 7).
 _ORDER = 4
 
@@ -229,15 +236,22 @@ class IlcResult:
         """The estimator as labelled in outputs (the truth option says what it is)."""
         return TRUTH_LABEL if self.is_truth else self.estimator
 
-    def rows(self) -> list[dict[str, object]]:
-        """One row per run, keys :data:`COLUMNS`: RMS and maximum tcp errors [mm], estimated and true."""
+    @property
+    def iterations(self) -> int:
+        """Learning updates done: the runs less one (fewer than asked if the learning was stopped)."""
+        return len(self.seeds) - 1
+
+    def row(self, j: int) -> dict[str, object]:
+        """The row of run ``j``, keys :data:`COLUMNS`: RMS and maximum tcp errors [mm], estimated and true."""
         rms = lambda e: float(np.sqrt(np.mean(e**2)) * 1e3)  # noqa: E731
-        return [
-            {"iteration": j, "seed": s, "estimator": self.estimator,
-             "est_rms_mm": rms(est), "est_max_mm": float(est.max() * 1e3),
-             "true_rms_mm": rms(true), "true_max_mm": float(true.max() * 1e3)}
-            for j, (s, est, true) in enumerate(zip(self.seeds, self.est_error, self.true_error))
-        ]
+        est, true = self.est_error[j], self.true_error[j]
+        return {"iteration": j, "seed": self.seeds[j], "estimator": self.estimator,
+                "est_rms_mm": rms(est), "est_max_mm": float(est.max() * 1e3),
+                "true_rms_mm": rms(true), "true_max_mm": float(true.max() * 1e3)}
+
+    def rows(self) -> list[dict[str, object]]:
+        """One row per run (:meth:`row`)."""
+        return [self.row(j) for j in range(len(self.seeds))]
 
     def reduction(self) -> float:
         """True tcp RMS error of the first run over that of the last."""
@@ -245,17 +259,27 @@ class IlcResult:
         return rows[0]["true_rms_mm"] / rows[-1]["true_rms_mm"]
 
     def table(self) -> str:
-        """The rows as an aligned text table."""
-        lines = [f"ILC on scenario {self.scenario}, path {self.path}; learnt from: {self.label}",
-                 f"law: gain {self.law.gain:g}, Q filter cutoff {self.law.cutoff:g} Hz (order {self.law.order}, "
-                 f"zero phase), inverse through the {self.law.inverse}",
-                 f"{'iteration':>9} {'seed':>20} {'estimated rms / max [mm]':>26} {'true rms / max [mm]':>22}"]
-        for r in self.rows():
-            est = f"{r['est_rms_mm']:.4f} / {r['est_max_mm']:.4f}"
-            true = f"{r['true_rms_mm']:.4f} / {r['true_max_mm']:.4f}"
-            lines.append(f"{r['iteration']:>9} {r['seed']:>20} {est:>26} {true:>22}")
-        lines.append(f"true rms error reduced {self.reduction():.2f}x over {len(self.seeds) - 1} iteration(s)")
-        return "\n".join(lines)
+        """The rows as an aligned text table: :meth:`table_head`, a :meth:`table_line` per run,
+        :meth:`table_foot` (the parts, for printing each run as it finishes)."""
+        return "\n".join([*self.table_head(), *map(self.table_line, self.rows()), self.table_foot()])
+
+    def table_head(self) -> list[str]:
+        """The lines of :meth:`table` before the runs: what was learnt, the law, the column names."""
+        return [f"ILC on scenario {self.scenario}, path {self.path}; learnt from: {self.label}",
+                f"law: gain {self.law.gain:g}, Q filter cutoff {self.law.cutoff:g} Hz (order {self.law.order}, "
+                f"zero phase), inverse through the {self.law.inverse}",
+                f"{'iteration':>9} {'seed':>20} {'estimated rms / max [mm]':>26} {'true rms / max [mm]':>22}"]
+
+    @staticmethod
+    def table_line(r: dict[str, object]) -> str:
+        """The line of :meth:`table` of a :meth:`row`."""
+        est = f"{r['est_rms_mm']:.4f} / {r['est_max_mm']:.4f}"
+        true = f"{r['true_rms_mm']:.4f} / {r['true_max_mm']:.4f}"
+        return f"{r['iteration']:>9} {r['seed']:>20} {est:>26} {true:>22}"
+
+    def table_foot(self) -> str:
+        """The last line of :meth:`table`: the reduction of the true error."""
+        return f"true rms error reduced {self.reduction():.2f}x over {self.iterations} iteration(s)"
 
     def write_csv(self, out: str | os.PathLike) -> Path:
         """Write :meth:`rows` as CSV with the columns :data:`COLUMNS` (atomically)."""
@@ -280,6 +304,7 @@ def ilc(
     estimator: str = "ekf",
     law: LearningLaw = LearningLaw(),
     controller: object = None,
+    on_iteration: Callable[[IlcResult], object] | None = None,
 ) -> IlcResult:
     """Learn corrections of the references over repeated runs of a scenario's path.
 
@@ -297,6 +322,10 @@ def ilc(
         Gain and Q filter.
     controller : optional
         The controller of every run (``None``: the built-in PID; see :func:`flexarm.simulate`).
+    on_iteration : callable, optional
+        Called after every run with the result so far (runs 0..j, the corrections learnt from
+        run j): so that a caller keeps what is done if a later run fails or is interrupted
+        (``flexarm ilc`` prints each run and rewrites its ``--out`` table).
 
     Returns
     -------
@@ -305,14 +334,18 @@ def ilc(
     Raises
     ------
     ParameterError
-        ``iterations`` not an integer >= 0, or a bad law for this sample period.
+        ``iterations`` not an integer in 0..:data:`MAX_ITERATIONS`, or a bad law for this
+        sample period.
     EstimatorError, ControllerError
-        The estimator or the controller cannot be loaded or fails.
+        The estimator or the controller cannot be loaded, or fails (the message names the
+        iteration).
     SimulationError
         A run diverged (the message names the iteration).
     """
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
-        raise ParameterError(f"iterations = {iterations!r}: must be an integer >= 0")
+    if (isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer))
+            or not 0 <= iterations <= MAX_ITERATIONS):
+        raise ParameterError(f"iterations = {iterations!r}: must be an integer in 0..{MAX_ITERATIONS} "
+                             "(the learning converges in about 1 / gain runs)")
     if not isinstance(law, LearningLaw):
         raise ParameterError(f"law = {law!r}: must be a flexarm.learning.LearningLaw")
     name, f = (TRUTH, None) if estimator == TRUTH else estimators.resolve(estimator)
@@ -323,23 +356,30 @@ def ilc(
     P_ref = sample.P[0]
     a = np.zeros_like(P_ref)
     corrections = None
-    seeds, true_err, est_err = [], [], []
+    t = sample.t.copy()
+    seeds: list[int] = []
+    true_err, est_err = np.empty((2, iterations + 1, t.size))
+    result = None
     for j in range(iterations + 1):
         sc_j = sc.replace(seed=iteration_seed(sc.seed, j))
         try:
             ds = simulation.simulate(sc_j, controller=controller, corrections=corrections)
-        except SimulationError as exc:
-            raise SimulationError(f"ILC iteration {j}: {exc}") from None
-        P = ds["P"].transpose("t", "axis").values
-        if f is None:
-            P_hat = P
-        else:
-            P_hat = estimators.run_estimator(f, estimators.estimator_input(ds, sc_j), name).P
+            P = ds["P"].transpose("t", "axis").values
+            if f is None:
+                P_hat = P
+            else:
+                P_hat = estimators.run_estimator(f, estimators.estimator_input(ds, sc_j), name).P
+        except FlexarmError as exc:
+            raise type(exc)(f"ILC iteration {j}: {exc}") from exc
         seeds.append(sc_j.seed)
-        true_err.append(np.hypot(*(P - P_ref).T))
-        est_err.append(np.hypot(*(P_hat - P_ref).T))
+        true_err[j] = np.hypot(*(P - P_ref).T)
+        est_err[j] = np.hypot(*(P_hat - P_ref).T)
         a = law.update(a, P_ref, P_hat, J, ts)
         corrections = corrections_for(a, sample, prep.ff, model, ts, law.inverse)
-    return IlcResult(sc.name, sc.path.name, name, law, tuple(seeds), sample.t.copy(),
-                     np.array(true_err), np.array(est_err), corrections)
+        # runs 0..j: views of rows that later runs do not write
+        result = IlcResult(sc.name, sc.path.name, name, law, tuple(seeds), t, true_err[: j + 1], est_err[: j + 1],
+                           corrections)
+        if on_iteration is not None:
+            on_iteration(result)
+    return result
 
