@@ -148,6 +148,56 @@ def test_round_trip_of_any_scenario(sc):
     assert scenario_from_toml(text).to_toml() == text
 
 
+def other_than(value):
+    """A valid value unlike ``value`` in every part: a flag flipped, an integer + 1, a number
+    scaled by 0.9 (0 becomes 0.01), every element of a tuple and every field of a dataclass so."""
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, float):
+        return 0.9 * value if value else 0.01
+    if isinstance(value, tuple):
+        return tuple(other_than(v) for v in value)
+    if dataclasses.is_dataclass(value):
+        return dataclasses.replace(value, **{f.name: other_than(getattr(value, f.name))
+                                             for f in dataclasses.fields(value)})
+    raise TypeError(f"no other value known for {value!r}: teach other_than its type")
+
+
+def scenario_defaults() -> dict[str, object]:
+    """Each Scenario field with a default: that default (an effect that is off: its class's defaults)."""
+    out = {}
+    for f in dataclasses.fields(Scenario):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+        if out.get(f.name, 0) is None:
+            out[f.name] = _FIELD_TYPES[f.name]()
+    return out
+
+
+def test_round_trip_of_a_scenario_unlike_the_defaults_in_every_field():
+    """Every field of Scenario, and of each of its settings classes, away from its default by
+    construction (a new field is covered without a change here): the file must carry each."""
+    defaults = scenario_defaults()
+    assert set(defaults) == {f.name for f in dataclasses.fields(Scenario)} - {"name", "path"}
+    assert {"tcp_accuracy", "drift_walk"} <= set(defaults)
+    sc = Scenario("custom", paths.predefined("C"), **{name: other_than(v) for name, v in defaults.items()})
+    for name, default in defaults.items():
+        value = getattr(sc, name)
+        if dataclasses.is_dataclass(default):
+            for f in dataclasses.fields(default):
+                assert getattr(value, f.name) != getattr(default, f.name), (name, f.name)
+        else:
+            assert value != default, name
+    again = scenario_from_toml(sc.to_toml())
+    for f in dataclasses.fields(Scenario):
+        assert getattr(again, f.name) == getattr(sc, f.name), f.name
+    assert again == sc
+
+
 def test_a_run_from_the_file_is_the_run_of_the_python_scenario(tmp_path):
     sc = scenario("sim2", "C", seed=9, tcp_force=effects.TcpForce(A_F=120.0, t_on=0.8, t_off=1.1),
                   motor_chirp=effects.MotorChirp(A_md=(0.3, 0.2)), model_error=effects.ModelError(k_low=(0.2, 0.1), m=(0.05, -0.1)),
