@@ -455,3 +455,87 @@ def test_compiled_functions_call_only_compiled_functions_of_their_own_file(tmp_p
     probe = importlib.import_module("flexarm_stale_cache_probe")
     assert cross_file_calls([probe]) == ["flexarm_stale_cache_probe.f calls flexarm._kernel.rhs",
                                          "flexarm_stale_cache_probe.g calls flexarm._kernel.rk4_interval"]
+
+
+# -- the measurement Jacobians of the filter ----------------------------------------------------------
+
+#: Every block on: disturbance, offset, mounting, resolver harmonics (nx = 23).
+FULL_LAYOUT = kalman.Layout(disturbance=True, offset=True, mounting=True, resolver=True)
+
+
+def _one_update(x0, p0, r_qm, r_acc, tau):  # noqa: ANN001, ANN202
+    """P0 - P+ of one measurement update of filter_pass (one sample: no prediction after it)."""
+    robot = flexarm.RobotParameters.nominal()
+    nx, idm, ib, im, ir = FULL_LAYOUT.indices()
+    settings = np.zeros(_kernel.N_EKF)
+    settings[_kernel.EKF_R_QM], settings[_kernel.EKF_R_ACC], settings[_kernel.EKF_G] = r_qm, r_acc, robot.g
+    settings[_kernel.EKF_JM_ETA1], settings[_kernel.EKF_JM_ETA2] = np.asarray(robot.jm) * np.asarray(robot.eta)
+    out = _kernel.filter_pass(_kernel.pack_robot(robot), np.zeros(_kernel.N_EFFECTS), settings, np.zeros((1, 2)),
+                              np.zeros((1, 2)), tau[None, :], x0, p0, 1e-3, 3, idm, ib, im, ir, True,
+                              np.zeros((1, 4, 0)))
+    assert out[7] == 1  # k_fail: no failure
+    return np.diag(p0) - out[2][0]
+
+
+def _measurements(x, tau):  # noqa: ANN001, ANN202
+    """The filter's four predicted measurements at state x: the motor angles with the resolver
+    harmonics, and the accelerometer at the arm accelerations that the dynamics give."""
+    robot = flexarm.RobotParameters.nominal()
+    nx, idm, ib, im, ir = FULL_LAYOUT.indices()
+    p = _kernel.pack_robot(robot)
+    xd, u, xk, acc = np.empty(10), np.empty(2), np.empty(8), np.empty(2)
+    _kernel._filter_dynamics(x, tau, 10, idm, p, np.zeros(_kernel.N_EFFECTS), u, xd)
+    kin = np.array([x[0], x[1], x[4], x[5], xd[4], xd[5]])
+    _kernel._filter_sensor(kin, x, ib, im, tuple(p.ravel()), _kernel.pack_sensor(None, robot.g), xk, acc)
+    return np.array([_kernel._filter_resolver(x, ir, p, 0), _kernel._filter_resolver(x, ir, p, 1), *acc])
+
+
+@pytest.mark.parametrize("rows", ["motor angles", "accelerometer"])
+def test_measurement_jacobian_is_that_of_the_measurement_functions(rows):
+    """The filter's H (built inside filter_pass: analytic resolver terms, forward differences of
+    the sensor) against central differences of the measurement functions themselves.
+
+    H is not returned, so it is read from one measurement update: with H fixed at the prior the
+    sequential scalar updates give ``P0 - P+ = P0 H^T (H P0 H^T + R)^-1 H P0`` exactly, and with
+    the other rows' variance at 1e30 they leave P alone. At a state with large resolver
+    coefficients (0.1-0.3, realistic ones are 1e-4) and a large mounting error and offset, so
+    that every term of H matters (a flipped sign of the resolver's sin(qm) term moves P0 - P+
+    by tens of per cent here, 1e-4 at realistic coefficients).
+    """
+    nx, idm, ib, im, ir = FULL_LAYOUT.indices()
+    eta = np.asarray(flexarm.RobotParameters.nominal().eta)
+    x0 = np.zeros(nx)
+    x0[0:2] = (0.4, -0.3)
+    x0[2:4] = x0[0:2] + 1e-3  # the spring deflected by 1 mrad
+    x0[4:8] = (0.5, -0.4, 0.6, -0.35)  # rates away from the friction's smoothed zero
+    x0[idm : idm + 2] = (0.3, -0.2)
+    x0[ib : ib + 2] = (0.8, -0.6)
+    x0[im : im + 3] = (0.3, 0.15, -0.1)
+    x0[ir : ir + 8] = (0.2, -0.3, 0.25, 0.15, -0.25, 0.3, 0.1, -0.2)
+    for q in eta * x0[2:4]:
+        assert min(abs(math.sin(q)), abs(math.cos(q)), abs(math.sin(2 * q)), abs(math.cos(2 * q))) > 0.2
+    tau = np.array([3.0, -1.5])
+    # central differences of the measurement functions
+    steps = np.full(nx, 1e-6)
+    steps[4:8], steps[idm : idm + 2] = 1e-5, 1e-4
+    H = np.empty((4, nx))
+    for j in range(nx):
+        dx = np.zeros(nx)
+        dx[j] = steps[j]
+        H[:, j] = (_measurements(x0 + dx, tau) - _measurements(x0 - dx, tau)) / (2 * steps[j])
+    if rows == "motor angles":
+        r, h, rtol = np.array([1e-3, 1e-3]), H[:2], 1e-7  # analytic in the filter: round-off only
+        r_qm, r_acc = 1e-3, 1e30
+        assert np.count_nonzero(h) == 10  # per joint: its motor angle and its 4 harmonics
+    else:
+        r, h, rtol = np.array([1e-2, 1e-2]), H[2:], 1e-4  # forward differences in the filter
+        r_qm, r_acc = 1e30, 1e-2
+    # prior variances that make every column count: p0_j |h_j|^2 about r
+    size = np.abs(h).max(axis=0)
+    p0 = r[0] / np.where(size > 0, size, 1.0) ** 2
+    D = _one_update(x0, p0, r_qm, r_acc, tau)
+    P0 = np.diag(p0)
+    want = P0 @ h.T @ np.linalg.solve(h @ P0 @ h.T + np.diag(r), h @ P0)
+    scale = np.sqrt(np.outer(p0, p0))  # relative to the prior
+    assert np.abs(want / scale).max() > 0.1
+    np.testing.assert_allclose(D / scale, want / scale, rtol=0, atol=rtol)
