@@ -74,6 +74,30 @@ def test_a_run_depends_on_its_path_and_index_only(serial_summary, tmp_path):
     assert sc.seed == int(rows["C", "2"]["seed"]) and drawn.k_low == float(rows["C", "2"]["err_k_low"])
 
 
+def test_a_runs_seeds_follow_the_paths_identity_not_its_place(tmp_path):
+    """Study.seeds without running anything: a path's seeds are the same wherever it stands in
+    --path; a CSV path's follow its content (a copy under another name has the same seeds, an
+    edited file others), and two paths never share a run's seed."""
+    def seeds(study: Study, path: str, runs: int = 3) -> list[int]:
+        return [study.seeds(r, path)[0] for r in range(runs)]
+
+    c = seeds(Study("sim2", ("C",), runs=3, seed=7), "C")
+    assert seeds(Study("sim2", ("A", "C"), runs=3, seed=7), "C") == c
+    assert seeds(Study("sim2", ("D", "B", "C"), runs=3, seed=7), "C") == c
+    assert seeds(Study("sim2", ("C", "A"), runs=3, seed=7), "A") == seeds(Study("sim2", ("A",), runs=3, seed=7), "A")
+    assert not set(c) & set(seeds(Study("sim2", ("A", "C"), runs=3, seed=7), "A"))
+    assert seeds(Study("sim2", ("C",), runs=3, seed=8), "C") != c
+    # the draws of the model errors likewise
+    assert Study("sim2", ("A", "C"), runs=3, seed=7).draw(1, "C") == Study("sim2", ("C",), runs=3, seed=7).draw(1, "C")
+    first, copy, edited = tmp_path / "first.csv", tmp_path / "copy.csv", tmp_path / "edited.csv"
+    first.write_text(PATH_CSV)
+    copy.write_text(PATH_CSV)
+    edited.write_text(EDITED_CSV)
+    mine = seeds(Study("sim1", (str(first), "A"), runs=2), str(first), 2)
+    assert seeds(Study("sim1", ("B", str(copy)), runs=2), str(copy), 2) == mine
+    assert not set(seeds(Study("sim1", (str(edited),), runs=2), str(edited), 2)) & set(mine)
+
+
 def test_grown_study_equals_a_fresh_one(serial_summary, tmp_path):
     out = tmp_path / "grown"
     serial(Study("sim2", ("A", "C"), runs=1, seed=7), out)

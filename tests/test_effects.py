@@ -68,3 +68,21 @@ def test_draws_stay_within_their_ranges(r1, r2, seed, pair):
             assert isinstance(v, tuple) and abs(v[0]) <= r1 and abs(v[1]) <= r2
         else:
             assert isinstance(v, float) and abs(v) <= r1
+
+
+def test_mass_errors_reach_the_feed_forward_per_link():
+    """Through a scenario, not ModelError.apply: at rest the feed-forward torque is the gravity
+    load, linear in the masses; joint 2 carries link 2 alone (x 1.25 with m2 + 25 %, unchanged
+    with m1 + 25 %), joint 1 both, so that the two errors add."""
+    from flexarm import scenario, simulation
+
+    def rest_torque(m):  # noqa: ANN001, ANN202
+        prep = simulation.prepare(scenario("ideal", "A", model_error=None if m is None else ModelError(m=m)))
+        return prep.ff.tau_ffw[0]
+
+    base, m2, m1, both = (rest_torque(m) for m in (None, (0.0, 0.25), (0.25, 0.0), 0.25))
+    np.testing.assert_allclose(m2[1], 1.25 * base[1], rtol=1e-12)
+    np.testing.assert_allclose(m1[1], base[1], rtol=1e-12)
+    assert abs(m1[0] - base[0]) > 0.01 * abs(base[0]) and abs(m2[0] - base[0]) > 0.01 * abs(base[0])
+    np.testing.assert_allclose(both, 1.25 * base, rtol=1e-12)
+    np.testing.assert_allclose(both[0] - base[0], (m1[0] - base[0]) + (m2[0] - base[0]), rtol=1e-10)

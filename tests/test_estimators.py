@@ -208,6 +208,20 @@ def test_tcp_scores_by_hand():
     assert estimators.tcp_scores(Estimate(P=est.P), truth)["nees"] is None
 
 
+def test_coverage_counts_within_the_95_percent_point_of_two_degrees_of_freedom():
+    """By hand, at NEES values that tell the degrees of freedom apart: chi-square's 95 % point is
+    3.84 with 1, 5.99 with 2 and 7.81 with 3; 5.0 is within for 2 (not 1), 7.0 outside (not 3)."""
+    from scipy import stats
+
+    assert estimators.scoring.CHI2_95 == pytest.approx(stats.chi2.ppf(0.95, 2), rel=1e-12)
+    mm = 1e-3
+    nees = np.array([0.5, 3.0, 5.0, 5.9, 6.1, 7.0, 9.0])
+    est = Estimate(P=np.stack((np.sqrt(nees), np.zeros(7)), axis=-1) * mm, P_cov=np.broadcast_to(np.eye(2), (7, 2, 2)) * mm**2)
+    s = estimators.tcp_scores(est, np.zeros((7, 2)))
+    assert s["nees"] == pytest.approx(nees.mean(), rel=1e-12)
+    assert s["coverage"] == pytest.approx(4 / 7, abs=1e-15)  # 0.5, 3, 5, 5.9
+
+
 @settings(max_examples=20, deadline=None)
 @given(sx=st.floats(1e-7, 1e-3), sz=st.floats(1e-7, 1e-3), rho=st.floats(-0.95, 0.95), seed=st.integers(0, 2**31))
 def test_errors_drawn_from_the_covariance_have_nees_2_and_95_percent_coverage(sx, sz, rho, seed):

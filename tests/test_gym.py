@@ -69,6 +69,24 @@ def test_zero_action_is_the_built_in_run():
     assert o.dtype == np.float64 and o.shape == (n, 12)
 
 
+def test_reward_time_and_references_are_those_of_the_sample_a_step_ends_at():
+    """With random actions, against the episode's own record (not a simulate() run): step k's
+    reward is minus the tcp error at sample k + 1 in mm, its info's time and observed
+    references those of sample k + 1 (the tcp error moves from sample to sample here, so that
+    sample k's would be seen)."""
+    env = make(scenario="sim1")
+    actions = np.random.default_rng(5).uniform(-1, 1, (400, 2)).astype(np.float32)
+    ep = episode(env, seed=3, actions=actions)
+    ds = env.unwrapped.dataset()
+    err = np.hypot(*(ds["P"].values - ds["P_ref"].values).T)
+    np.testing.assert_allclose(ep["reward"], -1e3 * err[1:], rtol=1e-12, atol=1e-15)
+    assert np.abs(np.diff(err)).max() > 0.01 * err.max()  # far above the tolerance of the rewards
+    np.testing.assert_allclose([i["t"] for i in ep["info"]], ds["t"].values, rtol=0, atol=1e-12)
+    assert [i["k"] for i in ep["info"]] == list(range(ds.sizes["t"]))
+    np.testing.assert_array_equal(ep["obs"][:, 10:12], ds["P_ref"].values)
+    np.testing.assert_array_equal(ep["obs"][:, 8:10], ds["qa_ref"].values)
+
+
 def test_seeding_is_reproducible():
     env = make()
     rng = np.random.default_rng(0)

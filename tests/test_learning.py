@@ -256,3 +256,45 @@ def test_ilc_iterations_limit():
     with pytest.raises(ParameterError, match=f"iterations = {learning.MAX_ITERATIONS + 1}: must be an integer in "
                                              f"0..{learning.MAX_ITERATIONS}"):
         flexarm.ilc(sc, iterations=learning.MAX_ITERATIONS + 1)
+
+
+def test_update_passes_what_the_q_filter_design_says():
+    """Through LearningLaw.update (the loop's route): a tcp error sine of frequency f is learnt
+    as gain |H(f)|^2, H the digital Butterworth of the cutoff (bilinear, prewarped):
+    |H|^2 = 1 / (1 + (tan(pi f ts) / tan(pi fc ts))^(2 order)), in phase; here another order,
+    cutoff and sample period than the Q filter's own test."""
+    ts, cutoff, order, gain = 2e-3, 8.0, 3, 0.7
+    law = LearningLaw(gain=gain, cutoff=cutoff, order=order)
+    n = 6000
+    t = np.arange(n) * ts
+    J = np.broadcast_to(np.eye(2), (n, 2, 2))
+    mid = slice(1500, 4500)  # away from the ends
+    for f in (2.0, 6.0, 8.0, 11.0, 16.0):
+        e = np.stack((np.sin(2 * np.pi * f * t), np.zeros(n)), axis=-1)
+        a = law.update(np.zeros((n, 2)), e, np.zeros((n, 2)), J, ts)
+        basis = np.stack((np.sin(2 * np.pi * f * t[mid]), np.cos(2 * np.pi * f * t[mid])), axis=-1)
+        (in_phase, quadrature), *_ = np.linalg.lstsq(basis, a[mid, 0], rcond=None)
+        h2 = 1.0 / (1.0 + (np.tan(np.pi * f * ts) / np.tan(np.pi * cutoff * ts)) ** (2 * order))
+        assert in_phase == pytest.approx(gain * h2, abs=1e-4), f
+        assert abs(quadrature) < 1e-4 and np.abs(a[:, 1]).max() == 0.0
+
+
+def test_each_ilc_run_is_the_run_of_its_own_seed(short_ilc):
+    """Run j of the learning is simulate() of its own seed (the scenario's for run 0, then
+    iteration_seed(seed, j)) with the corrections learnt from runs 0..j-1 (on_iteration gives
+    them), bit for bit; the runs' noise differs pairwise, and with the scenario's seed run j
+    would be another run."""
+    sc = flexarm.scenario("sim1", SHORT, seed=3)
+    partial = []
+    flexarm.ilc(sc, iterations=2, estimator="ekf", on_iteration=partial.append)
+    noise = []
+    for j in (0, 1, 2):
+        seed = 3 if j == 0 else learning.iteration_seed(3, j)
+        corrections = None if j == 0 else partial[j - 1].corrections
+        run = flexarm.simulate(sc.replace(seed=seed), corrections=corrections)
+        np.testing.assert_array_equal(short_ilc.true_error[j], metrics.tcp_error(run).values)
+        noise.append(run["qm_noise"].values)
+        if j > 0:
+            same_seed = flexarm.simulate(sc, corrections=corrections)
+            assert not np.array_equal(short_ilc.true_error[j], metrics.tcp_error(same_seed).values)
+    assert not any(np.array_equal(noise[a], noise[b]) for a, b in ((0, 1), (0, 2), (1, 2)))
