@@ -187,6 +187,25 @@ def test_a_full_disk_is_the_systems_oserror_in_every_format(tmp_path, busy, ext)
     assert list(tmp_path.iterdir()) == []
 
 
+def test_another_netcdf_failure_is_one_oserror_naming_the_file(tmp_path, busy, monkeypatch):
+    import netCDF4
+
+    def failing(path, mode, format):  # noqa: A002, ANN001, ANN202
+        raise RuntimeError("NetCDF: HDF error")  # what netCDF4 raises, here with room to spare
+
+    monkeypatch.setattr(netCDF4, "Dataset", failing)
+    with pytest.raises(OSError) as exc:
+        write_dataset(busy, tmp_path / "r.nc")
+    assert str(exc.value) == f"{tmp_path / 'r.nc'}: cannot write the nc file (NetCDF: HDF error)"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("ext", [".nc", ".mat", ".csv"])
+def test_the_same_run_gives_the_same_bytes(tmp_path, busy, ext):
+    a, b = (write_dataset(busy, tmp_path / f"{name}{ext}").read_bytes() for name in ("a", "b"))
+    assert a == b
+
+
 def test_a_full_disk_is_one_line_of_the_command_line(tmp_path, capsys, busy):
     with file_size_limit(64 * 1024):
         status = cli.main(["run", "--scenario", "sim1", "--path", "A", "--out", str(tmp_path / "r.nc")])

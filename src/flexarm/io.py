@@ -207,7 +207,10 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, fmt: str | None = Non
             _write_csv(ds, tmp, tmp_meta, path.name)
         return path
     with atomic_path(path) as tmp:
-        (_write_nc if kind == "nc" else _write_mat)(ds, tmp)
+        try:
+            (_write_nc if kind == "nc" else _write_mat)(ds, tmp)
+        except RuntimeError as exc:  # netCDF4's "NetCDF: HDF error" where the system gave no cause
+            raise OSError(f"{path}: cannot write the {kind} file ({exc})") from exc
     return path
 
 
@@ -271,35 +274,49 @@ def _write_nc(ds: xr.Dataset, path: Path) -> None:
     Written directly rather than by ``Dataset.to_netcdf``, whose dask-scheduler probe imports
     dask.distributed on every write: 0.15 s of a 1.3 s ``flexarm run``.
 
-    The file is built in memory and written by Python, so that the system's refusal (no space
-    left, a quota, a file size limit) is its OSError, as for the other formats: written by the
-    HDF5 library itself, every such failure is ``RuntimeError: NetCDF: HDF error``. (The
-    in-memory image is a little larger than one written directly: HDF5 grows it in steps of
-    64 KiB.)
+    Raises
+    ------
+    OSError
+        The system refused the writing (no space left, a quota, a file size limit): its own
+        error, as for the other formats (:func:`_raise_system_error`).
+    RuntimeError
+        netCDF4 failed otherwise.
     """
     import netCDF4
 
-    nc = netCDF4.Dataset(path, "w", format="NETCDF4", memory=_NC_MEMORY)
     try:
-        for dim, size in ds.sizes.items():
-            nc.createDimension(dim, size)
-        for name, var in ds.variables.items():
-            if var.dtype.kind in "OUS":
-                out = nc.createVariable(name, str, var.dims)
-                out[:] = np.asarray(var.values, dtype=object)
-            else:
-                out = nc.createVariable(name, var.dtype, var.dims)
-                out[:] = var.values
-            out.setncatts(var.attrs)
-        nc.setncatts(ds.attrs)
-    finally:
-        image = nc.close()
-    with open(path, "wb") as fh:
-        fh.write(image)
+        with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+            for dim, size in ds.sizes.items():
+                nc.createDimension(dim, size)
+            for name, var in ds.variables.items():
+                if var.dtype.kind in "OUS":
+                    out = nc.createVariable(name, str, var.dims)
+                    out[:] = np.asarray(var.values, dtype=object)
+                else:
+                    out = nc.createVariable(name, var.dtype, var.dims)
+                    out[:] = var.values
+                out.setncatts(var.attrs)
+            nc.setncatts(ds.attrs)
+    except (RuntimeError, OSError):  # netCDF4's errors ("NetCDF: HDF error") name no cause
+        _raise_system_error(path, ds.nbytes)
+        raise
 
 
-#: Initial size of the in-memory NetCDF image [bytes]: any positive size works (HDF5 grows it).
-_NC_MEMORY = 1
+def _raise_system_error(path: Path, nbytes: int) -> None:
+    """Raise the system's error behind a failed write of ``path``, if any: found by writing
+    ``nbytes`` (at least what the file needs) more to it with Python, which a full disk, a
+    quota or a file size limit refuse too, with their errno.
+
+    The HDF5 library reports every failed write as ``NetCDF: HDF error``, without the cause.
+    """
+    with open(path, "ab") as fh:
+        chunk = bytes(_PROBE_CHUNK)
+        for _ in range(0, max(nbytes, 1), _PROBE_CHUNK):
+            fh.write(chunk)
+
+
+#: Bytes written at a time by :func:`_raise_system_error` [bytes].
+_PROBE_CHUNK = 1 << 20
 
 
 def _write_mat(ds: xr.Dataset, path: Path) -> None:
