@@ -466,7 +466,7 @@ FULL_LAYOUT = kalman.Layout(disturbance=True, offset=True, mounting=True, resolv
 def _one_update(x0, p0, r_qm, r_acc, tau):  # noqa: ANN001, ANN202
     """P0 - P+ of one measurement update of filter_pass (one sample: no prediction after it)."""
     robot = flexarm.RobotParameters.nominal()
-    nx, idm, ib, im, ir = FULL_LAYOUT.indices()
+    _, idm, ib, im, ir = FULL_LAYOUT.indices()
     settings = np.zeros(_kernel.N_EKF)
     settings[_kernel.EKF_R_QM], settings[_kernel.EKF_R_ACC], settings[_kernel.EKF_G] = r_qm, r_acc, robot.g
     settings[_kernel.EKF_JM_ETA1], settings[_kernel.EKF_JM_ETA2] = np.asarray(robot.jm) * np.asarray(robot.eta)
@@ -481,7 +481,7 @@ def _measurements(x, tau):  # noqa: ANN001, ANN202
     """The filter's four predicted measurements at state x: the motor angles with the resolver
     harmonics, and the accelerometer at the arm accelerations that the dynamics give."""
     robot = flexarm.RobotParameters.nominal()
-    nx, idm, ib, im, ir = FULL_LAYOUT.indices()
+    _, idm, ib, im, ir = FULL_LAYOUT.indices()
     p = _kernel.pack_robot(robot)
     xd, u, xk, acc = np.empty(10), np.empty(2), np.empty(8), np.empty(2)
     _kernel._filter_dynamics(x, tau, 10, idm, p, np.zeros(_kernel.N_EFFECTS), u, xd)

@@ -309,10 +309,9 @@ def _raise_system_error(path: Path, nbytes: int) -> None:
 
     The HDF5 library reports every failed write as ``NetCDF: HDF error``, without the cause.
     """
+    chunk = bytes(_PROBE_CHUNK)
     with open(path, "ab") as fh:
-        chunk = bytes(_PROBE_CHUNK)
-        for _ in range(0, max(nbytes, 1), _PROBE_CHUNK):
-            fh.write(chunk)
+        fh.writelines(chunk for _ in range(0, max(nbytes, 1), _PROBE_CHUNK))
 
 
 #: Bytes written at a time by :func:`_raise_system_error` [bytes].
