@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import flexarm
-from flexarm import _kernel, accelerometer, dynamics, kinematics, simulation
+from flexarm import _kernel, _native, accelerometer, dynamics, kinematics, simulation
 from flexarm.effects import ResolverRipple
 from flexarm.errors import EstimatorError
 from flexarm.estimators import estimator_input, kalman, tcp_scores
@@ -54,8 +54,7 @@ def test_sensor_model_is_the_accelerometer_with_its_calibration_error():
     error and an offset, at random arm states, and the nominal sensor without them."""
     robot = flexarm.RobotParameters.nominal()
     rng = np.random.default_rng(1)
-    out, xk = np.empty(2), np.empty(8)
-    p = tuple(_kernel.pack_robot(robot).ravel())
+    p, s = _kernel.pack_robot(robot), _kernel.pack_sensor(None, robot.g)
     x = np.zeros(13)
     for _ in range(30):
         qa, qd, qdd = rng.uniform(-1, 1, 2), rng.uniform(-2, 2, 2), rng.uniform(-20, 20, 2)
@@ -63,10 +62,10 @@ def test_sensor_model_is_the_accelerometer_with_its_calibration_error():
         b = rng.uniform(-0.3, 0.3, 2)
         x[8:10], x[10], x[11:13] = b, mounting.dphi, mounting.r
         kin = np.array([*qa, *qd, *qdd])
-        _kernel._filter_sensor(kin, x, 8, 10, p, _kernel.pack_sensor(None, robot.g), xk, out)
+        out = _native._test_filter_model(x, kin, 8, 10, -1, p, s)["sensor"]
         ref = accelerometer.specific_force(qa, qd, qdd, robot, mounting) + b
         np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12)
-        _kernel._filter_sensor(kin, x, -1, -1, p, _kernel.pack_sensor(None, robot.g), xk, out)
+        out = _native._test_filter_model(x, kin, -1, -1, -1, p, s)["sensor"]
         np.testing.assert_allclose(out, accelerometer.specific_force(qa, qd, qdd, robot), rtol=1e-12, atol=1e-12)
 
 
@@ -75,15 +74,18 @@ def test_resolver_model_holds_the_ripple_of_docs_model_section_5():
     (A_r1, 0, A_r2 cos phi_r2, A_r2 sin phi_r2)."""
     ripple = ResolverRipple(A_r1=3e-4, A_r2=2e-4, phi_r2=0.7)
     p = _kernel.pack_robot(flexarm.RobotParameters.nominal())
+    s, kin = _kernel.pack_sensor(None, 9.81), np.zeros(6)
     x = np.zeros(16)
     coefficients = [ripple.A_r1, 0.0, ripple.A_r2 * math.cos(ripple.phi_r2), ripple.A_r2 * math.sin(ripple.phi_r2)]
     x[8:12] = x[12:16] = coefficients
     for q in np.random.default_rng(2).uniform(-0.5, 0.5, (20, 2)):
         x[2:4] = q
         qm = p[_kernel.ETA] * q
+        with_harmonics = _native._test_filter_model(x, kin, -1, -1, 8, p, s)["resolver"]
+        without = _native._test_filter_model(x, kin, -1, -1, -1, p, s)["resolver"]
         for i in range(2):
-            assert _kernel._filter_resolver(x, 8, p, i) == pytest.approx(qm[i] + ripple.error(qm[i]), abs=1e-15)
-            assert _kernel._filter_resolver(x, -1, p, i) == qm[i]
+            assert with_harmonics[i] == pytest.approx(qm[i] + ripple.error(qm[i]), abs=1e-15)
+            assert without[i] == qm[i]
 
 
 def test_layout_names_every_state_in_order():
@@ -394,64 +396,3 @@ def test_bad_settings_and_start_are_refused(sim1_a):
         dataclasses.replace(kalman.ekf_noise(inp), r_qm=0.0)
     with pytest.raises(EstimatorError, match=r"x0 must be 23 finite numbers \(qa1, qa2"):
         kalman.run_filter(inp, kalman.CALIBRATING, x0=np.zeros(8))
-
-
-# -- numba's per-file cache ------------------------------------------------------------------------
-
-
-def compiled_callees(dispatcher) -> list:  # noqa: ANN001
-    """The compiled functions a compiled function refers to: by name (``rhs``) or as a module's
-    attribute (``_kernel.rhs``), from its bytecode."""
-    import dis
-
-    from numba.core.registry import CPUDispatcher
-
-    glob = dispatcher.py_func.__globals__
-    found, obj = [], None
-    for ins in dis.get_instructions(dispatcher.py_func):
-        if ins.opname == "LOAD_GLOBAL":
-            obj = glob.get(ins.argval)
-        elif ins.opname in ("LOAD_ATTR", "LOAD_METHOD") and obj is not None:
-            obj = getattr(obj, ins.argval, None)
-        else:
-            obj = None
-            continue
-        if isinstance(obj, CPUDispatcher):
-            found.append(obj)
-    return found
-
-
-def cross_file_calls(modules) -> list[str]:  # noqa: ANN001
-    from numba.core.registry import CPUDispatcher
-
-    bad = []
-    for mod in modules:
-        for name, obj in vars(mod).items():
-            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
-                here = obj.py_func.__code__.co_filename
-                bad += [f"{mod.__name__}.{name} calls {c.py_func.__module__}.{c.__name__}"
-                        for c in compiled_callees(obj) if c.py_func.__code__.co_filename != here]
-    return bad
-
-
-def test_compiled_functions_call_only_compiled_functions_of_their_own_file(tmp_path, monkeypatch):
-    """numba caches each file's functions on their own: a compiled caller in another file than its
-    compiled callee keeps running the old callee after the callee changes, until the cache is
-    cleared. So every compiled function that calls the kernel's rhs or rk4_interval (the filters)
-    lives in _kernel.py, and no compiled function anywhere calls one of another file."""
-    import importlib
-    import pkgutil
-
-    modules = [importlib.import_module(m.name) for m in pkgutil.walk_packages(flexarm.__path__, "flexarm.")]
-    assert cross_file_calls(modules) == []
-    assert any(c is _kernel.rk4_interval for c in compiled_callees(_kernel.filter_pass))
-    assert any(c is _kernel.rhs for c in compiled_callees(_kernel._filter_dynamics))
-    # the check sees a violation: a compiled function of another file calling the kernel
-    (tmp_path / "flexarm_stale_cache_probe.py").write_text(
-        "from numba import njit\nfrom flexarm import _kernel\nfrom flexarm._kernel import rk4_interval\n\n"
-        "@njit\ndef f(x, u, p, e, out):\n    _kernel.rhs(x, u, 0.0, False, p, e, out)\n\n"
-        "@njit\ndef g(x, u, p, e):\n    rk4_interval(x, u, 0.0, 1e-3, 3, p, e)\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    probe = importlib.import_module("flexarm_stale_cache_probe")
-    assert cross_file_calls([probe]) == ["flexarm_stale_cache_probe.f calls flexarm._kernel.rhs",
-                                         "flexarm_stale_cache_probe.g calls flexarm._kernel.rk4_interval"]

@@ -1,65 +1,36 @@
-"""The compiled kernel: nothing compiles at import; a second process loads it from the disk cache."""
+"""The compiled kernels (flexarm._native, C from csrc/): their terms against the readable model, the
+plant interface, the checks of their arguments and the check that they are as new as csrc/."""
 
 from __future__ import annotations
 
+import math
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
-_IMPORT_ONLY = """
-import flexarm, flexarm.estimators
-from flexarm import _kernel, estimators
-from numba.core.registry import CPUDispatcher
-dispatchers = [v for m in (_kernel, estimators) for v in vars(m).values() if isinstance(v, CPUDispatcher)]
-assert len(dispatchers) >= 8, dispatchers
-assert all(not d.signatures for d in dispatchers), [d.__name__ for d in dispatchers if d.signatures]
-print("ok")
-"""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-_SECOND_RUN = """
 import flexarm
-from flexarm import _kernel
-flexarm.simulate(flexarm.scenario("sim1", "A"))
-for d in (_kernel.closed_loop, _kernel.deflection_ode):
-    assert sum(d.stats.cache_misses.values()) == 0, (d.__name__, d.stats)
-    assert sum(d.stats.cache_hits.values()) >= 1, (d.__name__, d.stats)
-print("ok")
-"""
+from flexarm import _kernel, _native, accelerometer, controllers, dynamics, effects
+from flexarm.errors import FlexarmError
+from flexarm.parameters import ControllerParameters, RobotParameters
 
-
-def run(code: str) -> str:
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-
-
-def test_import_compiles_nothing():
-    assert run(_IMPORT_ONLY).strip() == "ok"
-
-
-def test_second_process_loads_the_cache():
-    import flexarm
-
-    flexarm.simulate(flexarm.scenario("sim1", "A"))  # compiled (or loaded) and cached here
-    assert run(_SECOND_RUN).strip() == "ok"
-
+P0 = RobotParameters.nominal()
 
 # -- the kernel's shortcuts are exact to round-off (issue: no needless transcendental calls) ----------
-
-import math  # noqa: E402
-
-import pytest  # noqa: E402
-
-import numpy as np  # noqa: E402
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-import flexarm  # noqa: E402
-from flexarm import _kernel, effects  # noqa: E402
 
 #: Motor angles [rad]: near zero, and beyond the largest a run reaches (eta 220 times |qa| <= pi: ~700 rad).
 angles = st.one_of(st.floats(-1.0, 1.0), st.floats(-1000.0, 1000.0))
 
 
-def _values(e: np.ndarray) -> tuple[float, ...]:
-    return tuple(float(v) for v in e)
+def _terms(x: float, e: np.ndarray, s1: float = 0.0, c1: float = 1.0, tau: float = 0.0,
+           robot: RobotParameters | None = None, i: int = 0) -> dict[str, float]:
+    """The compiled model terms at x (the motor angle or speed, or the deflection): spring, friction, ripple, resolver."""
+    return _native._test_terms(_kernel.pack_robot(robot or P0), e, i, x, s1, c1, tau)
 
 
 @settings(max_examples=200, deadline=None)
@@ -73,7 +44,7 @@ def test_ripple_by_harmonics_equals_the_sum_of_sines(qm, tau, base, n, phases):
     e = _kernel.pack_effects(rip, None, None, None, 1.0)
     assert e[_kernel.RIPPLE_HARMONIC] == 1.0
     th = e[_kernel.RIPPLE_BASE] * qm
-    got = _kernel.ripple_torque(qm, math.sin(th), math.cos(th), tau, _values(e))
+    got = _terms(qm, e, math.sin(th), math.cos(th), tau)["ripple_torque"]
     # both carry the round-off of their angles (up to |45 qm| ~ 4.5e4 rad: an ulp is 7e-12 rad)
     terms = [(0.01 * abs(tau), rip.C)] + [(a, m) for a, m in zip(rip.A_t, rip.T)]
     tol = 4 * np.finfo(float).eps * sum(a * (abs(m * qm) + 10.0) for a, m in terms)
@@ -85,7 +56,7 @@ def test_ripple_with_unrelated_multipliers_takes_the_sines_term_by_term():
     e = _kernel.pack_effects(rip, None, None, None, 1.0)
     assert e[_kernel.RIPPLE_HARMONIC] == 0.0
     for qm in np.linspace(-80.0, 80.0, 41):
-        assert abs(_kernel.ripple_torque(qm, 0.0, 1.0, 2.5, _values(e)) - float(rip.torque(qm, 2.5))) < 1e-15
+        assert abs(_terms(qm, e, 0.0, 1.0, 2.5)["ripple_torque"] - float(rip.torque(qm, 2.5))) < 1e-15
 
 
 def test_ripple_harmonics_of_the_nominal_ripple():
@@ -94,11 +65,15 @@ def test_ripple_harmonics_of_the_nominal_ripple():
     assert list(e[_kernel.N_C : _kernel.N_T3 + 1]) == [1.0, 2.0, 4.0, 6.0]
 
 
+#: The largest angle change csrc/plant.c rotates by series (ROTATION_MAX there) [rad].
+ROTATION_MAX = 0.5
+
+
 @settings(max_examples=300, deadline=None)
-@given(a=st.floats(-1000.0, 1000.0), d=st.floats(-_kernel._ROTATION_MAX, _kernel._ROTATION_MAX))
+@given(a=st.floats(-1000.0, 1000.0), d=st.floats(-ROTATION_MAX, ROTATION_MAX))
 def test_rotated_sines_are_exact_to_round_off(a, d):
     """sin and cos of a + d from those of a (angle-sum identities, Taylor series of d) against 80-bit sines."""
-    s, c = _kernel._rotated(math.sin(a), math.cos(a), d)
+    s, c = _native._test_rotated(math.sin(a), math.cos(a), d)
     x = np.longdouble(a) + np.longdouble(d)
     assert abs(s - float(np.sin(x))) < 6e-16
     assert abs(c - float(np.cos(x))) < 6e-16
@@ -106,58 +81,14 @@ def test_rotated_sines_are_exact_to_round_off(a, d):
 
 def test_resolver_error_by_the_double_angle():
     res = effects.ResolverRipple()
-    e = _values(_kernel.pack_effects(None, res, None, None, 1.0))
+    e = _kernel.pack_effects(None, res, None, None, 1.0)
     for qm in np.linspace(-120.0, 120.0, 97):
         tol = 4 * np.finfo(float).eps * (res.A_r1 * (abs(qm) + 10.0) + res.A_r2 * (abs(2 * qm) + 10.0))
-        assert abs(_kernel.resolver_error(qm, e) - float(res.error(qm))) <= tol
-
-
-# -- a visible first use -------------------------------------------------------------------------
-
-_COMPILE_SMALL_KERNELS = """
-import numpy as np, flexarm
-from flexarm import _kernel
-p = _kernel.pack_robot(flexarm.RobotParameters.nominal())
-_kernel.motor_reference(np.zeros((3, 3, 2)), np.zeros((3, 3, 2)), np.zeros((3, 2)), p)  # a first compile
-_kernel.arm_torque_derivatives(np.zeros((5, 3, 2)), p)         # a second one: still one line
-print("ok")
-"""
-
-
-def test_a_users_function_without_a_module_compiles_beside_flexarm():
-    """The compile notice ignores what is not flexarm's, even a function made by exec() whose
-    __module__ is None (it raised AttributeError inside numba's compile, failing the user's code)."""
-    import numba
-
-    namespace: dict = {}
-    exec("def twice(x):\n    return 2.0 * x\n", namespace)
-    assert namespace["twice"].__module__ is None
-    assert numba.njit(namespace["twice"])(1.5) == 3.0
-
-
-def test_compiling_says_so_once_and_loading_says_nothing(tmp_path):
-    """With a fresh cache the first compile prints one line on stderr; a second process loads silently."""
-    import os
-
-    from flexarm._kernel import COMPILING_MESSAGE
-
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    first = subprocess.run([sys.executable, "-c", _COMPILE_SMALL_KERNELS], capture_output=True, text=True,
-                           check=True, env=env)
-    assert first.stdout.strip() == "ok"
-    assert first.stderr.splitlines() == [COMPILING_MESSAGE]
-    second = subprocess.run([sys.executable, "-c", _COMPILE_SMALL_KERNELS], capture_output=True, text=True,
-                            check=True, env=env)
-    assert second.stdout.strip() == "ok"
-    assert second.stderr == ""
+        assert abs(_terms(qm, e)["resolver_error"] - float(res.error(qm))) <= tol
 
 
 # -- the kernel's stages against the readable model functions, at random states ------------------------
 
-from flexarm import accelerometer, controllers, dynamics  # noqa: E402
-from flexarm.parameters import ControllerParameters, RobotParameters  # noqa: E402
-
-P0 = RobotParameters.nominal()
 factor = st.floats(0.5, 2.0)
 
 
@@ -173,17 +104,13 @@ def robots(draw) -> RobotParameters:  # noqa: ANN001
                       beta=pair("beta"), alpha=pair("alpha"), m=pair("m"), jm=pair("jm"))
 
 
-def _robot_values(robot: RobotParameters) -> tuple[float, ...]:
-    return tuple(float(v) for v in _kernel.pack_robot(robot).ravel())
-
-
 @settings(max_examples=100, deadline=None)
 @given(robot=robots(), dq=st.lists(st.floats(-8e-3, 8e-3), min_size=2, max_size=2))
 def test_spring_is_tau_s(robot, dq):
-    pt = _robot_values(robot)
+    e = np.zeros(_kernel.N_EFFECTS)
     for i in range(2):
         expected = float(dynamics.tau_s(dq[i], robot, joint=i + 1))
-        assert abs(_kernel.spring(dq[i], pt, i) - expected) <= 1e-12 * (abs(expected) + 1.0)
+        assert abs(_terms(dq[i], e, robot=robot, i=i)["spring"] - expected) <= 1e-12 * (abs(expected) + 1.0)
 
 
 # spring torques from round-off to far beyond the cubic branch, both signs
@@ -208,10 +135,10 @@ speeds = st.one_of(st.floats(-0.05, 0.05), st.floats(-1.0, 1.0), st.floats(-200.
 @settings(max_examples=200, deadline=None)
 @given(robot=robots(), w=speeds)
 def test_friction_is_motor_friction(robot, w):
-    pt = _robot_values(robot)
+    e = np.zeros(_kernel.N_EFFECTS)
     expected = dynamics.motor_friction([w, w], robot)
     for i in range(2):
-        assert abs(_kernel.friction(w, pt, i) - expected[i]) <= 1e-13 * (abs(expected[i]) + 1.0)
+        assert abs(_terms(w, e, robot=robot, i=i)["friction"] - expected[i]) <= 1e-13 * (abs(expected[i]) + 1.0)
 
 
 @settings(max_examples=150, deadline=None)
@@ -246,13 +173,13 @@ def test_rhs_is_forward_dynamics(robot, qa, dq, rates, tau, t, force, ripple, ch
 @given(x=st.lists(st.floats(-2.0, 2.0), min_size=8, max_size=8),
        step=st.lists(st.floats(-3e-3, 3e-3), min_size=4, max_size=4))
 def test_angles_rotated_from_a_nearby_state(x, step):
-    """_angles_near (angle-sum identities from the sample's state) against _angles (sin and cos calls)."""
-    p = _robot_values(P0)
-    e = _values(_kernel.pack_effects(effects.TorqueRipple(), None, None, None, 1.0))
-    x0 = tuple(x)
-    xs = tuple(v + d for v, d in zip(x0, (*step, 0.0, 0.0, 0.0, 0.0)))
-    near = _kernel._angles_near(xs, _kernel._angles(x0, p, e), p, e)
-    direct = _kernel._angles(xs, p, e)
+    """The angles of an RK4 stage rotated from the sample's state (angle-sum identities) against sin and cos calls."""
+    p = _kernel.pack_robot(P0)
+    e = _kernel.pack_effects(effects.TorqueRipple(), None, None, None, 1.0)
+    x0 = np.array(x)
+    xs = x0 + np.array([*step, 0.0, 0.0, 0.0, 0.0])
+    near = _native._test_angles(xs, np.array(_native._test_angles(x0, None, p, e)), p, e)
+    direct = _native._test_angles(xs, None, p, e)
     np.testing.assert_allclose(near, direct, rtol=0, atol=1e-15 * 300)  # the ripple's base angles reach ~300 rad
 
 
@@ -267,8 +194,8 @@ mountings = st.one_of(st.none(), st.builds(
        acc=st.lists(st.floats(-30.0, 30.0), min_size=2, max_size=2), mounting=mountings)
 def test_specific_force_is_the_accelerometer_model(qa, rates, acc, mounting):
     """The plant's compiled accelerometer (flexarm.Simulator's observations) against accelerometer.specific_force."""
-    x = (*qa, 0.0, 0.0, *rates, 0.0, 0.0)  # the motor side does not enter
-    got = _kernel._specific_force(x, acc[0], acc[1], _robot_values(P0), _kernel.pack_sensor(mounting, P0.g))
+    x = np.array([*qa, 0.0, 0.0, *rates, 0.0, 0.0])  # the motor side does not enter
+    got = _native._test_specific_force(x, acc[0], acc[1], _kernel.pack_robot(P0), _kernel.pack_sensor(mounting, P0.g))
     expected = accelerometer.specific_force(qa, rates, acc, P0, mounting)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * (np.abs(expected).max() + 1.0))
 
@@ -277,8 +204,8 @@ def test_specific_force_at_rest_is_gravity_in_the_sensor_frame():
     """Analytic case: at rest the reading is g rotated by phi = qa1 + qa2 (+ the mounting's dphi): (-g sin, g cos)."""
     for qa, mounting in (((0.3, -0.9), None), ((1.1, 0.4), accelerometer.Mounting(r=(0.004, -0.005), dphi=0.035))):
         phi = sum(qa) + (mounting.dphi if mounting else 0.0)
-        got = _kernel._specific_force((*qa, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0, 0.0, _robot_values(P0),
-                                      _kernel.pack_sensor(mounting, P0.g))
+        got = _native._test_specific_force(np.array([*qa, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), 0.0, 0.0,
+                                           _kernel.pack_robot(P0), _kernel.pack_sensor(mounting, P0.g))
         np.testing.assert_allclose(got, (-P0.g * math.sin(phi), P0.g * math.cos(phi)), rtol=0, atol=1e-14)
 
 
@@ -297,7 +224,7 @@ PID_TORQUES = (1.011055, 3.03322, 0.47811, 5.2556375)
 
 def test_kernel_pid_against_a_hand_computed_sequence():
     state = np.zeros((2, 2))
-    got = [_kernel.pid(k, e, f, 1e-3, 11.0, 55.0, 0.5, state, 0) for k, (e, f) in enumerate(zip(PID_ERRORS, PID_FFW))]
+    got = [_native._test_pid(k, e, f, 1e-3, 11.0, 55.0, 0.5, state, 0) for k, (e, f) in enumerate(zip(PID_ERRORS, PID_FFW))]
     np.testing.assert_allclose(got, PID_TORQUES, rtol=1e-14)
     assert state[_kernel.E_SUM, 0] == pytest.approx(sum(PID_ERRORS), rel=1e-15)
     np.testing.assert_array_equal(state[:, 1], 0.0)  # joint 2 untouched
@@ -329,7 +256,7 @@ def test_kernel_pid_is_the_python_pid(errors):
     pid, state = controllers.Pid(gains), np.zeros((2, 2))
     for k, e in enumerate(errors):
         expected = pid.update(e, [0.0, 0.0], [0.5, -0.5])
-        got = [_kernel.pid(k, e[i], (0.5, -0.5)[i], gains.ts, gains.Kp[i], gains.Ki[i], gains.Kd[i], state, i)
+        got = [_native._test_pid(k, e[i], (0.5, -0.5)[i], gains.ts, gains.Kp[i], gains.Ki[i], gains.Kd[i], state, i)
                for i in range(2)]
         np.testing.assert_allclose(got, expected, rtol=1e-14, atol=1e-15)
 
@@ -354,3 +281,115 @@ def test_a_python_loop_on_observe_and_plant_sample_is_closed_loop():
         assert np.abs(out[row]).max() > 0, row  # every effect is on
     np.testing.assert_array_equal(out, expected)
     np.testing.assert_array_equal(x, x_end)
+
+
+# -- the arguments are checked: a ValueError that names the argument, never a crash -------------------
+
+
+def test_wrong_arrays_are_refused_naming_the_argument():
+    p, e = _kernel.pack_robot(P0), _kernel.pack_effects(None, None, None, None, 1.0)
+    x, tau = np.zeros(8), np.zeros(2)
+    with pytest.raises(ValueError, match=r"rk4_interval: x must be .*shape \(8,\)"):
+        _native.rk4_interval(np.zeros(7), tau, 0.0, 1e-3, 3, p, e)
+    with pytest.raises(ValueError, match=r"rk4_interval: x must be a C-contiguous, writable float64"):
+        _native.rk4_interval(np.zeros(16)[::2], tau, 0.0, 1e-3, 3, p, e)
+    with pytest.raises(ValueError, match=r"rk4_interval: x must be a C-contiguous, writable float64"):
+        x_readonly = np.zeros(8)
+        x_readonly.flags.writeable = False
+        _native.rk4_interval(x_readonly, tau, 0.0, 1e-3, 3, p, e)
+    with pytest.raises(ValueError, match=r"rk4_interval: tau_m must be a float64 array .* got format f"):
+        _native.rk4_interval(x, np.zeros(2, dtype=np.float32), 0.0, 1e-3, 3, p, e)
+    with pytest.raises(ValueError, match=r"rk4_interval: p \(the packed robot\)"):
+        _native.rk4_interval(x, tau, 0.0, 1e-3, 3, p[:-1], e)
+    with pytest.raises(ValueError, match=r"rk4_interval: n_sub must be positive"):
+        _native.rk4_interval(x, tau, 0.0, 1e-3, 0, p, e)
+    n = 5
+    with pytest.raises(ValueError, match=r"closed_loop: qm_noise must be .*\(n, 2\), n as qm_ref's"):
+        _kernel.closed_loop(p, e, np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n - 1, 2)), x, 1e-3, 3)
+    with pytest.raises(ValueError, match=r"plant_sample: k = 5 is not a sample of the 5"):
+        _kernel.plant_sample(x, tau, n, 1e-3, 3, p, e, np.zeros((_kernel.N_OUT, n, 2)))
+    with pytest.raises(ValueError, match=r"filter_pass: ir = 8 leaves no room"):
+        _kernel.filter_pass(p, e, np.zeros(_kernel.N_EKF), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)),
+                            np.zeros(10), np.ones(10), 1e-3, 3, -1, -1, -1, 8, False, np.zeros((n, 4, 0)))
+
+
+def test_the_plant_iterator_ends_after_the_last_samples_torques():
+    """One status per sample and one after the last sample's torques (the record complete), then the end."""
+    sc = flexarm.scenario("sim1", flexarm.paths.cartesian_path([(1.30, 0.80), (1.301, 0.801)], [0.05], hold=(0.0, 0.0)))
+    prep = flexarm.simulation.prepare(sc)
+    n = prep.sample.t.size
+    x, tau, out, meas = prep.x0.copy(), np.zeros(2), np.zeros((_kernel.N_OUT, n, 2)), np.zeros((n, 4))
+    plant = _kernel.plant(x, tau, sc.ts, prep.n_sub, _kernel.pack_robot(prep.robot), _kernel.pack_effects(
+        None, None, None, None, 1.0), _kernel.pack_sensor(None, P0.g), np.zeros((n, 6)), out, meas)
+    assert list(plant) == [_kernel.OK] * (n + 1)
+    assert next(plant, None) is None
+    assert np.all(out[_kernel.QA_DDOT] != 0.0) and np.all(meas[:, _kernel.MEAS_ACC + 1] != 0.0)
+
+
+# -- a cache that cannot go stale: kernels older than csrc/ are refused -------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: closed_loop's record of a short run, printed as the repr of its sum (bits, not rounded).
+_CLOSED_LOOP = """
+import flexarm
+from flexarm import _kernel, simulation
+sc = flexarm.scenario("sim1", "A")
+prep = simulation.prepare(sc)
+out = _kernel.closed_loop(_kernel.pack_robot(prep.robot, sc.controller), _kernel.pack_effects(None, None, None, None, 1.0),
+                          prep.ff.qm_ref, prep.ff.tau_ffw, prep.qm_noise, prep.x0, sc.ts, prep.n_sub)[0]
+print(repr(float(out[_kernel.QA].sum())))
+"""
+
+
+def _build(tree: Path) -> None:
+    subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--build-lib", "src"], cwd=tree, check=True,
+                   capture_output=True)
+
+
+def _closed_loop(tree: Path) -> subprocess.CompletedProcess:
+    env = {"PYTHONPATH": str(tree / "src"), "PATH": "/usr/bin:/bin"}
+    return subprocess.run([sys.executable, "-c", _CLOSED_LOOP], cwd=tree, capture_output=True, text=True, env=env)
+
+
+def test_a_changed_callee_is_refused_until_rebuilt_then_changes_the_caller(tmp_path):
+    """A scratch copy of the checkout, built in place: a change of the right-hand side (plant.c) that
+    closed_loop (loop.c) calls makes the first kernel call refuse the old module in one line; rebuilt,
+    closed_loop's record changes."""
+    tree = tmp_path / "flexarm"
+    shutil.copytree(ROOT / "csrc", tree / "csrc")
+    shutil.copytree(ROOT / "src" / "flexarm", tree / "src" / "flexarm",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    shutil.copy(ROOT / "setup.py", tree)
+    _build(tree)
+    before = _closed_loop(tree)
+    assert before.returncode == 0, before.stderr
+    plant_c = tree / "csrc" / "plant.c"
+    source = plant_c.read_text()
+    assert source.count("double m11 = a - 2.0 * b * s2;") == 1
+    plant_c.write_text(source.replace("double m11 = a - 2.0 * b * s2;", "double m11 = a - 2.5 * b * s2;"))
+    stale = _closed_loop(tree)
+    assert stale.returncode != 0, stale.stdout
+    assert stale.stderr.splitlines()[-1] == (
+        f"flexarm.errors.FlexarmError: the compiled kernels are older than {tree / 'csrc'}: run pip install -e .")
+    _build(tree)
+    after = _closed_loop(tree)
+    assert after.returncode == 0, after.stderr
+    assert float(after.stdout) != float(before.stdout), (before.stdout, after.stdout)
+
+
+def test_kernels_as_new_as_the_checkout_run():
+    """This checkout's own module is as new as its csrc/ (else every kernel call would refuse)."""
+    from flexarm._sources import source_hash
+
+    if (ROOT / "csrc").is_dir():
+        assert _native.SOURCE_HASH == source_hash(ROOT / "csrc")
+    assert _kernel.native() is _native
+
+
+def test_a_module_older_than_the_sources_is_one_flexarm_error(monkeypatch):
+    monkeypatch.setattr(_kernel, "_native", None)
+    monkeypatch.setattr(_kernel, "_CSRC", ROOT / "csrc")
+    monkeypatch.setattr(_kernel, "source_hash", lambda csrc: "0" * 64)
+    with pytest.raises(FlexarmError, match=r"^the compiled kernels are older than .*csrc: run pip install -e \.$"):
+        _kernel.deflection_ode(np.zeros((2, 2)), np.zeros((2, 2)), _kernel.pack_robot(P0), 1e-3, 1)

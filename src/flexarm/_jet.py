@@ -16,7 +16,8 @@ import math
 from math import factorial
 
 import numpy as np
-from numba import njit
+
+from . import _kernel
 
 __all__ = ["Jet"]
 
@@ -41,12 +42,13 @@ class Jet:
     def derivatives(self) -> np.ndarray:
         """``f^(k)`` for ``k = 0..K``, leading axis k (a new C-contiguous array).
 
-        The products ``c_k k!``, compiled (the same products): one NumPy product per order over
-        the strided slab ``c[..., k]`` took 35 us for a jet of 3301 x 2 samples, this 25 us.
+        The products ``c_k k!``, compiled (:func:`flexarm._kernel.jet_derivatives`, the same
+        products): one NumPy product per order over the strided slab ``c[..., k]`` took 35 us for
+        a jet of 3301 x 2 samples, the compiled pass 25 us.
         """
         order = self.order
         c = np.ascontiguousarray(self.c).reshape(-1, order + 1)
-        return _derivatives(c, _factorials(order)).reshape((order + 1,) + self.shape)
+        return _kernel.jet_derivatives(c, _factorials(order)).reshape((order + 1,) + self.shape)
 
     @property
     def order(self) -> int:
@@ -107,9 +109,9 @@ class Jet:
         return Jet(self.c / np.asarray(other, dtype=float)[..., None])
 
     def sin_cos(self) -> tuple[Jet, Jet]:
-        """``sin`` and ``cos`` of the jet, by the standard coupled recurrence (:func:`_sin_cos`)."""
+        """``sin`` and ``cos`` of the jet, by the standard coupled recurrence (:func:`flexarm._kernel.jet_sin_cos`)."""
         u = np.ascontiguousarray(self.c).reshape(-1, self.order + 1)
-        s, c = _sin_cos(u)
+        s, c = _kernel.jet_sin_cos(u)
         return Jet(s.reshape(self.c.shape)), Jet(c.reshape(self.c.shape))
 
     # -- numpy protocol ---------------------------------------------------------------------------
@@ -163,35 +165,3 @@ def _factorials(order: int) -> np.ndarray:
     f = np.array([float(factorial(k)) for k in range(order + 1)])
     f.flags.writeable = False
     return f
-
-
-@njit(cache=True, nogil=True)
-def _derivatives(c: np.ndarray, factorials: np.ndarray) -> np.ndarray:
-    """``out[k, e] = c[e, k] * k!``: derivatives (m rows, order first) from Taylor coefficients (m, K + 1)."""
-    m, n = c.shape
-    out = np.empty((n, m))
-    for e in range(m):
-        for k in range(n):
-            out[k, e] = c[e, k] * factorials[k]
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _sin_cos(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Taylor coefficients of ``sin u`` and ``cos u`` from those of ``u`` (m, K + 1), per row.
-
-    ``s_0 = sin u_0``, ``c_0 = cos u_0`` and, for ``k >= 1``,
-    ``s_k = (1/k) sum_{j=1..k} j u_j c_{k-j}``, ``c_k = -(1/k) sum_{j=1..k} j u_j s_{k-j}``
-    (from ``s' = u' c``, ``c' = -u' s``); the sums in increasing ``j``.
-    """
-    s, c = np.empty_like(u), np.empty_like(u)
-    for e in range(u.shape[0]):
-        s[e, 0], c[e, 0] = math.sin(u[e, 0]), math.cos(u[e, 0])
-        for k in range(1, u.shape[1]):
-            sum_s = sum_c = 0.0
-            for j in range(1, k + 1):
-                ju = u[e, j] * float(j)
-                sum_s += ju * c[e, k - j]
-                sum_c += ju * s[e, k - j]
-            s[e, k], c[e, k] = sum_s / k, -sum_c / k
-    return s, c

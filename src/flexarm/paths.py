@@ -24,7 +24,6 @@ from pathlib import Path as FilePath
 from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
-from numba import njit
 from numpy.polynomial import Polynomial
 
 from . import _kernel, kinematics
@@ -113,60 +112,8 @@ def time_law(tau: np.ndarray, duration: float) -> np.ndarray:
     """
     tau = np.ascontiguousarray(tau, dtype=float).reshape(-1)
     out = np.empty((ORDER + 1, tau.size))
-    _time_law(tau, _LAW_COEF, duration ** np.arange(ORDER + 1), out)
+    _kernel.time_law(tau, _LAW_COEF, duration ** np.arange(ORDER + 1), out)
     return out
-
-
-@njit(cache=True, inline="always")
-def _law(tau: float, law: np.ndarray, duration_powers: np.ndarray, s: np.ndarray) -> None:
-    """``d^k s / dt^k``, ``k = 0..ORDER``, at the normalised time ``tau`` (clipped to [0, 1]) into ``s``.
-
-    Horner in ``tau``, the five derivatives (ORDER = 4) side by side in registers (independent
-    chains); ``law`` is :data:`_LAW_COEF` (the k-th derivative's coefficients in row k,
-    increasing powers), ``duration_powers`` ``duration ** k``.
-    """
-    if tau < 0.0:
-        tau = 0.0
-    elif tau > 1.0:
-        tau = 1.0
-    s0 = s1 = s2 = s3 = s4 = 0.0
-    for j in range(law.shape[1] - 1, -1, -1):
-        s0, s1, s2 = s0 * tau + law[0, j], s1 * tau + law[1, j], s2 * tau + law[2, j]
-        s3, s4 = s3 * tau + law[3, j], s4 * tau + law[4, j]
-    s[0], s[1], s[2] = s0 / duration_powers[0], s1 / duration_powers[1], s2 / duration_powers[2]
-    s[3], s[4] = s3 / duration_powers[3], s4 / duration_powers[4]
-
-
-@njit(cache=True, nogil=True)
-def _time_law(tau: np.ndarray, law: np.ndarray, duration_powers: np.ndarray, out: np.ndarray) -> None:
-    """:func:`time_law` into ``out`` (ORDER + 1, n)."""
-    s = np.empty(law.shape[0])
-    for i in range(tau.size):
-        _law(tau[i], law, duration_powers, s)
-        for k in range(law.shape[0]):
-            out[k, i] = s[k]
-
-
-@njit(cache=True, nogil=True)
-def _line_coefficients(t: np.ndarray, t0: float, duration: float, a: np.ndarray, b: np.ndarray,
-                       law: np.ndarray, duration_powers: np.ndarray, inv_factorial: np.ndarray,
-                       out: np.ndarray) -> None:
-    """:meth:`_Line.jet` compiled, written into ``out``: the same operations in the same order.
-
-    ``t`` (n,) are the sample times [s] of the segment that starts at ``t0`` [s]; ``a``, ``b``
-    its end points [m]; ``law``, ``duration_powers`` as :func:`_law`, ``inv_factorial``
-    ``1 / k!`` for ``k = 0..ORDER``. ``out`` (n, 2, ORDER + 1) receives the normalised Taylor
-    coefficients of the tcp position [m/s^k].
-    """
-    s = np.empty(law.shape[0])
-    for i in range(t.size):
-        _law((t[i] - t0) / duration, law, duration_powers, s)
-        for k in range(law.shape[0]):
-            for axis in range(2):
-                d = s[k] * (b[axis] - a[axis])
-                if k == 0:
-                    d += a[axis]
-                out[i, axis, k] = d * inv_factorial[k]
 
 
 # -- segments ---------------------------------------------------------------------------------
@@ -204,8 +151,8 @@ class _Line:
 
     def coefficients(self, t: np.ndarray, t0: float, out: np.ndarray) -> None:
         """The coefficients of :meth:`jet` at ``t - t0``, equal to the bit, compiled into ``out`` (n, 2, ORDER + 1)."""
-        _line_coefficients(t, t0, self.duration, np.asarray(self.start), np.asarray(self.end), _LAW_COEF,
-                           self.duration ** np.arange(ORDER + 1), _INV_FACTORIAL, out)
+        _kernel.line_coefficients(t, t0, self.duration, np.asarray(self.start), np.asarray(self.end), _LAW_COEF,
+                                  self.duration ** np.arange(ORDER + 1), _INV_FACTORIAL, out)
 
 
 @dataclass(frozen=True)
