@@ -581,29 +581,3 @@ def test_a_null_character_in_a_file_name_is_one_line(tmp_path, monkeypatch, caps
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("signal_exc, status, line", [
-    (cli._Terminated(signal.SIGTERM), 143, "flexarm info: terminated (SIGTERM)"),
-    (KeyboardInterrupt(), 130, "flexarm info: interrupted"),
-])
-def test_a_signal_inside_numbas_dispatcher_is_still_the_signal(monkeypatch, capsys, signal_exc, status, line):
-    """A handler raising inside numba's dispatcher arrives as a SystemError caused by it (seen
-    when SIGTERM met a compiled function returning its arrays): still the signal's one line."""
-    def interrupted(args):
-        try:
-            raise signal_exc
-        except KeyboardInterrupt as exc:
-            raise SystemError("CPUDispatcher(<function closed_loop>) returned a result with an "
-                              "exception set") from exc
-
-    monkeypatch.setattr(cli, "_cmd_info", interrupted)
-    assert cli.main(["info"]) == status
-    assert capsys.readouterr().err.strip() == line
-
-
-def test_other_system_errors_are_not_taken_for_a_signal(monkeypatch):
-    def broken(args):
-        raise SystemError("a bug") from ValueError("inner")
-
-    monkeypatch.setattr(cli, "_cmd_info", broken)
-    with pytest.raises(SystemError, match="a bug"):
-        cli.main(["info"])

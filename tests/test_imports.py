@@ -85,8 +85,9 @@ DATASET_STACK = ("xarray", "pandas")
 
 
 def test_import_flexarm_and_a_simulation_record_load_no_xarray():
-    """``import flexarm``, a run up to its record (numba loaded, the kernels run) and a batch's
-    summary row need neither xarray nor pandas; the dataset is what imports them."""
+    """``import flexarm``, a run up to its record (the compiled kernels run) and a batch's
+    summary row need neither xarray nor pandas; the dataset is what imports them. Nothing
+    imports numba (the kernels are C, compiled at install time)."""
     code = f"""
 import json, sys
 import flexarm
@@ -97,10 +98,10 @@ row, _ = run_one(Study("sim2", ("A",), 2, seed=1), (0, 1))
 before = [m for m in {DATASET_STACK!r} if m in sys.modules]
 ds = flexarm.simulate(flexarm.scenario("sim1", "A"))
 print(json.dumps({{"before": before, "status": row["status"], "after": [m for m in {DATASET_STACK!r} if m in sys.modules],
-                  "accessor": ds.flexarm.summary() == flexarm.metrics.summary(rec)}}))
+                  "accessor": ds.flexarm.summary() == flexarm.metrics.summary(rec), "numba": "numba" in sys.modules}}))
 """
     got = fresh(code)
-    assert got == {"before": [], "status": "ok", "after": list(DATASET_STACK), "accessor": True}
+    assert got == {"before": [], "status": "ok", "after": list(DATASET_STACK), "accessor": True, "numba": False}
 
 
 @pytest.mark.parametrize("first", ["flexarm", "xarray"])
@@ -128,7 +129,7 @@ def test_unknown_attribute_is_an_attribute_error():
 
 def test_local_workers_import_nothing_the_client_did_not():
     """The local pool's workers are forked from the client after its first run: they find
-    flexarm, numba and the compiled kernels in memory (loaded before their first run)
+    flexarm and the compiled kernels in memory (loaded before their first run)
     and import nothing of their own."""
     code = """
 import json, os, sys
@@ -137,13 +138,13 @@ from flexarm.batch import Study, run_one
 from flexarm.schedulers import map_runs
 study = Study("sim2", ("A",), 12, seed=1)
 def probe(key):
-    loaded = sum(bool(getattr(f, "overloads", None)) for f in vars(_kernel).values())
+    loaded = _kernel._native is not None  # checked and loaded by a kernel call
     run_one(study, key)
     return os.getpid(), loaded, sorted(sys.modules)
 done = list(map_runs(probe, study.keys(), scheduler="local", workers=2))
 theirs = [(loaded, mods) for pid, loaded, mods in done if pid != os.getpid()]
-print(json.dumps({"kernels": min(loaded for loaded, _ in theirs),
+print(json.dumps({"kernels": all(loaded for loaded, _ in theirs),
                   "imported": sorted({m for _, mods in theirs for m in mods} - set(sys.modules))}))
 """
     got = fresh(code)
-    assert got["kernels"] > 0 and got["imported"] == []
+    assert got["kernels"] is True and got["imported"] == []

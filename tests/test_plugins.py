@@ -74,15 +74,3 @@ def test_guard_names_exceptions_and_passes_flexarm_errors_and_ctrl_c():
     assert issubclass(ControllerError, FlexarmError)
 
 
-def test_guard_passes_a_ctrl_c_that_numba_wrapped_in_a_system_error():
-    """Ctrl-C landing inside numba's dispatcher (in a plugin calling compiled code) arrives as a
-    SystemError caused by the KeyboardInterrupt: still an interruption, not the plugin's fault."""
-    with pytest.raises(KeyboardInterrupt):
-        with plugins.guard("controller 'c'", ControllerError):
-            try:
-                raise KeyboardInterrupt
-            except KeyboardInterrupt as exc:
-                raise SystemError("CPUDispatcher returned a result with an exception set") from exc
-    with pytest.raises(ControllerError, match="raised SystemError"):
-        with plugins.guard("controller 'c'", ControllerError):
-            raise SystemError("a bug") from ValueError("inner")

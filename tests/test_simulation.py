@@ -599,19 +599,3 @@ def test_dataset_is_the_one_xarrays_constructor_builds(case):
     assert "note" not in again["joint"].attrs and again["t"].attrs["units"] == "s"
 
 
-@pytest.mark.parametrize("cause, raised", [(KeyboardInterrupt(), KeyboardInterrupt), (ValueError("inner"), SystemError)],
-                         ids=["ctrl-c", "a-bug"])
-def test_ctrl_c_inside_numbas_dispatcher_reaches_the_caller_as_ctrl_c(monkeypatch, cause, raised):
-    """A Ctrl-C that arrives while numba's dispatcher unpickles a compiled function's arrays
-    comes out of it as a SystemError caused by the KeyboardInterrupt: simulate (and a batch's
-    runs, which call record) raise the KeyboardInterrupt itself; any other SystemError stays one."""
-    def closed_loop(prep):
-        try:
-            raise cause
-        except BaseException as exc:
-            raise SystemError("CPUDispatcher(<function closed_loop>) returned a result with an exception set") from exc
-
-    monkeypatch.setattr(simulation, "_closed_loop_compiled", closed_loop)
-    with pytest.raises(raised) as info:
-        simulate(scenario("ideal", "A"))
-    assert (info.value if raised is KeyboardInterrupt else info.value.__cause__) is cause

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption
+from .errors import FlexarmError, FlexarmWarning, SimulationError
 from .scenarios import MAX_SEED
 
 __all__ = ["main"]
@@ -722,9 +722,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_status
-    except (KeyboardInterrupt, SystemError) as caught:
-        exc = interruption(caught)
-        if args.debug or exc is None:
+    except KeyboardInterrupt as exc:
+        if args.debug:
             raise
         if isinstance(exc, _Terminated):
             print(f"flexarm {args.command}: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)

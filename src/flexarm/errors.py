@@ -81,15 +81,3 @@ class ClusterError(FlexarmError, RuntimeError):
 class FlexarmWarning(UserWarning):
     """Something flexarm repaired on its own and the user should know (e.g. a damaged batch
     record that is computed again); the command line prints it as ``flexarm CMD: warning: ...``."""
-
-
-def interruption(exc: BaseException) -> KeyboardInterrupt | None:
-    """The Ctrl-C (or a signal raised as one) behind ``exc``, or None.
-
-    A signal handler raises at the next Python line, which may be inside numba's dispatcher (it
-    unpickles the dtype of every array a compiled function returns): numba then reports a
-    ``SystemError`` whose cause is the ``KeyboardInterrupt``, which is still an interruption.
-    """
-    while exc is not None and not isinstance(exc, KeyboardInterrupt):
-        exc = exc.__cause__ if isinstance(exc, SystemError) else None
-    return exc

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable, Iterator, Mapping
 from typing import TypeVar
 
-from .errors import FlexarmError, interruption
+from .errors import FlexarmError
 
 __all__ = ["load", "guard"]
 
@@ -134,9 +134,6 @@ class guard:
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: object) -> bool:
         if exc is None or isinstance(exc, FlexarmError) or not isinstance(exc, (Exception, SystemExit)):
             return False
-        stop = interruption(exc)
-        if stop is not None:  # Ctrl-C that numba's dispatcher wrapped in a SystemError
-            raise stop
         what = self.what() if callable(self.what) else self.what
         if isinstance(exc, SystemExit):
             raise self.error(f"{what} called sys.exit({exc.code!r})") from exc

@@ -10,7 +10,7 @@
     :class:`concurrent.futures.ProcessPoolExecutor` (``workers`` defaults to the machine's
     cores). The first item runs here first, so that the compiled kernels are loaded; on Linux
     the workers are then forked from this process, starting with flexarm imported and its
-    kernels in memory (a few ms) instead of importing numba and flexarm afresh (~1 s
+    kernels in memory (a few ms) instead of importing flexarm afresh (~1 s
     of CPU each, on the very cores the study runs on). This process keeps computing beside the
     workers, taking single items from the end of the queue while they take chunks from its
     front, sized as they are taken, so no core waits and all finish within a run or two. A worker that dies is replaced and its chunks computed again.

@@ -19,7 +19,7 @@ import numpy as np
 from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
-from .errors import ParameterError, ScenarioError, SimulationError, interruption
+from .errors import ParameterError, ScenarioError, SimulationError
 from .feedforward import FeedForward, feedforward
 from .parameters import RobotParameters
 from .paths import PathSample
@@ -246,7 +246,7 @@ def simulate(
     sc : Scenario
         From :func:`flexarm.scenario`.
     engine : {"compiled", "reference"}
-        ``"compiled"`` (default) runs the numba kernels; ``"reference"`` the readable NumPy
+        ``"compiled"`` (default) runs the compiled kernels (:mod:`flexarm._kernel`); ``"reference"`` the readable NumPy
         loop built from the public model functions, on a preparation through Taylor jets
         (slow: for testing and reading). The two agree to round-off; both run the built-in PID.
     controller : controller, str or None
@@ -300,20 +300,14 @@ def record(
     loops = {"compiled": _closed_loop_compiled, "reference": _closed_loop_reference}
     if engine not in loops:
         raise ParameterError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
-    try:
-        if controller is not None:
-            if engine != "compiled":
-                raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
-            from .stepping import run_controller
+    if controller is not None:
+        if engine != "compiled":
+            raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
+        from .stepping import run_controller
 
-            return run_controller(sc, controller, corrections=corrections)
-        prep = prepare(sc, corrections, engine=engine)
-        return _signals(prep, *loops[engine](prep))
-    except SystemError as exc:  # Ctrl-C that numba's dispatcher wrapped: the caller sees the Ctrl-C
-        stop = interruption(exc)
-        if stop is None:
-            raise
-        raise stop from None
+        return run_controller(sc, controller, corrections=corrections)
+    prep = prepare(sc, corrections, engine=engine)
+    return _signals(prep, *loops[engine](prep))
 
 
 def _closed_loop_compiled(prep: Prepared) -> np.ndarray:
