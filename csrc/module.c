@@ -83,6 +83,9 @@ static double *array(buffers *b, PyObject *o, const char *fn, const char *name, 
 /* the packed robot (N_ROBOT, 2) and effects (N_EFFECTS,) */
 static int packed(buffers *b, const char *fn, PyObject *po, PyObject *eo, double **p, double **e)
 {
+    *p = NULL;
+    if (e)
+        *e = NULL;
     *p = array(b, po, fn, "p (the packed robot)", 0, 2, SHAPE(N_ROBOT, 2), "(N_ROBOT, 2)");
     if (!*p)
         return 0;
