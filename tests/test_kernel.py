@@ -343,8 +343,8 @@ print(repr(float(out[_kernel.QA].sum())))
 
 
 def _build(tree: Path) -> None:
-    subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--build-lib", "src"], cwd=tree, check=True,
-                   capture_output=True)
+    subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--build-lib", "src", "--parallel", "2"], cwd=tree,
+                   check=True, capture_output=True)
 
 
 def _closed_loop(tree: Path) -> subprocess.CompletedProcess:

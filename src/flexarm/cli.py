@@ -742,7 +742,7 @@ def entry() -> None:  # pragma: no cover (exercised through the installed comman
     """The console command: :func:`main`, then leave without the interpreter's teardown.
 
     By the time main returns every output is complete, closed and renamed into place, and any
-    Dask cluster is closed; tearing down the ~2000 modules of numba, xarray, pandas and dask
+    Dask cluster is closed; tearing down the ~2000 modules of xarray, pandas and dask
     would only add ~0.3 s to every command.
     """
     try:
