@@ -538,9 +538,7 @@ HEAVY_IMPORTS = ("dask", "dask.array", "dask.dataframe", "distributed", "matplot
 
 #: The steps of a `flexarm run` to .nc, timed one by one in a fresh process (argv: the output
 #: file): the imports in dependency order (each line the modules the earlier ones did not bring),
-#: numba's target (its typing and lowering registries, loaded on the first call of any compiled
-#: function, cached or not; they import scipy.linalg, timed before them), the run (its kernels loaded from numba's disk cache), the write and
-#: the printed figures; a warm simulate for comparison; then the heavy packages imported.
+#: the run (its kernels compiled at install time, csrc/), the write and the printed figures; a warm simulate for comparison; then the heavy packages imported.
 _RUN_STEPS = """
 import sys, time
 laps = []
@@ -552,20 +550,13 @@ def lap(name):
     t0 = t
 import numpy
 lap("import numpy")
-import numba
-lap("import numba (llvmlite)")
 import flexarm.cli
 lap("import flexarm and its command line")
-import scipy.linalg.cython_blas
-lap("simulation: scipy.linalg, imported by numba's registries to check for BLAS (numba.np.linalg.ensure_blas)")
-from numba.core.registry import cpu_target
-cpu_target.target_context.refresh()
-lap("simulation: numba's target, typing and lowering registries")
 from flexarm import scenario
 from flexarm.simulation import record
 sc = scenario("sim1", "A")
 rec = record(sc)
-lap("simulation: first run, kernels loaded from numba's cache")
+lap("simulation: first run (the compiled kernels)")
 import flexarm.dataset
 lap("output: import xarray (pandas)")
 from flexarm import io, metrics
@@ -584,8 +575,8 @@ print(",".join(heavy))
 
 
 def first_run_env() -> dict[str, str]:
-    """The environment of a command's first run, which fills the caches a second run finds:
-    numba's, and Python's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as a
+    """The environment of a command's first run, which fills the cache a second run finds:
+    Python's bytecode (written even where PYTHONDONTWRITEBYTECODE is set, as a
     user's first run would)."""
     return {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
@@ -670,8 +661,8 @@ def batch_speedup(runs: int, repeat: int) -> dict[str, object]:
     times: dict[str, list[float]] = {"serial": [], "local": []}
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
-        # a first, small batch fills the caches a second finds (numba's, and Python's bytecode of
-        # the modules only a batch imports), as in section_command_line
+        # a first, small batch fills the cache a second finds (Python's bytecode of the modules
+        # only a batch imports), as in section_command_line
         subprocess.run([exe, "batch", "--scenario", "sim2", "--path", "A", "--runs", "2", "--out",
                         os.path.join(tmp, "first"), "--scheduler", "serial"], check=True, capture_output=True,
                        env=first_run_env())
@@ -761,7 +752,7 @@ def section_batch(runs: int, readme: list[str]) -> list[str]:
             "included (target >= 1.6x)",
             f"- start-up of the local pool (fork, one item to a worker and back, shut down): {b['startup'] * 1e3:.0f} ms",
             f"- what no scheduler shares among the cores: the same command with one run takes {b['start']:.2f} s "
-            "(interpreter, imports, numba's first use with the scipy.linalg it imports, the study's checks, one run, "
+            "(interpreter, imports, the study's checks, one run, "
             f"the summary); with the other {runs - 1} runs' {min(b['times']['serial']) - b['start']:.2f} s spread "
             f"perfectly over {cores} cores, Amdahl's bound is **{amdahl:.2f}x**",
             f"- for comparison, the same command on a Dask `LocalCluster` of {cores} worker processes given by its "
@@ -1105,11 +1096,11 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    import numba
+    import numba  # the minimal loop's (benchmarks/minimal_loop.py)
 
     return (f"{os.cpu_count()} cores ({cpu}), {platform.system()} {platform.machine()}, "
-            f"Python {platform.python_version()}, NumPy {np.__version__}, numba {numba.__version__}, "
-            f"flexarm {flexarm.__version__}")
+            f"Python {platform.python_version()}, NumPy {np.__version__}, numba {numba.__version__} (the minimal "
+            f"loop), flexarm {flexarm.__version__}")
 
 
 #: The sections in their order in RESULTS.md: the name of ``--sections`` and the heading's start.
