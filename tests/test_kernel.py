@@ -393,3 +393,11 @@ def test_a_module_older_than_the_sources_is_one_flexarm_error(monkeypatch):
     monkeypatch.setattr(_kernel, "source_hash", lambda csrc: "0" * 64)
     with pytest.raises(FlexarmError, match=r"^the compiled kernels are older than .*csrc: run pip install -e \.$"):
         _kernel.deflection_ode(np.zeros((2, 2)), np.zeros((2, 2)), _kernel.pack_robot(P0), 1e-3, 1)
+
+
+def test_a_checkout_that_was_not_built_is_one_flexarm_error(monkeypatch):
+    monkeypatch.setattr(_kernel, "_native", None)
+    monkeypatch.setattr(_kernel, "_compiled", None)
+    monkeypatch.setattr(_kernel, "_IMPORT_ERROR", ImportError("No module named 'flexarm._native'"), raising=False)
+    with pytest.raises(FlexarmError, match=r"^the compiled kernels \(flexarm._native\) are not built .*: run pip install -e \.$"):
+        _kernel.pack_robot(P0)
