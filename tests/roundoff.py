@@ -11,8 +11,9 @@ argued where it is used, never bit equality. Bit equality stays for the same cod
 machine: seeds, schedulers, resume, file round trips.
 
 ``.ci/run`` runs the tests marked ``crosscheck`` (the comparisons of two implementations) a
-second time with NumPy's CPU dispatch lowered and numba compiling for a generic CPU, so that a
-bound too tight for some machine fails in CI rather than on a user's machine.
+second time with NumPy's CPU dispatch lowered (the compiled kernels are the same baseline
+x86-64 code on every CPU), so that a bound too tight for some machine fails in CI rather than
+on a user's machine.
 """
 
 from __future__ import annotations

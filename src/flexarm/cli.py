@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption
+from .errors import FlexarmError, FlexarmWarning, SimulationError
 from .scenarios import MAX_SEED
 
 if TYPE_CHECKING:
@@ -757,9 +757,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_status
-    except (KeyboardInterrupt, SystemError) as caught:
-        exc = interruption(caught)
-        if args.debug or exc is None:
+    except KeyboardInterrupt as exc:
+        if args.debug:
             raise
         if isinstance(exc, _Terminated):
             print(f"flexarm {args.command}: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
@@ -778,7 +777,7 @@ def entry() -> None:  # pragma: no cover (exercised through the installed comman
     """The console command: :func:`main`, then leave without the interpreter's teardown.
 
     By the time main returns every output is complete, closed and renamed into place, and any
-    Dask cluster is closed; tearing down the ~2000 modules of numba, xarray, pandas and dask
+    Dask cluster is closed; tearing down the ~2000 modules of xarray, pandas and dask
     would only add ~0.3 s to every command.
     """
     try:

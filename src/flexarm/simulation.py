@@ -19,7 +19,7 @@ import numpy as np
 from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
-from .errors import ParameterError, ScenarioError, SimulationError, interruption
+from .errors import ParameterError, ScenarioError, SimulationError
 from .feedforward import FeedForward, feedforward
 from .parameters import RobotParameters
 from .paths import PathSample
@@ -246,7 +246,7 @@ def simulate(
     sc : Scenario
         From :func:`flexarm.scenario`.
     engine : {"compiled", "reference"}
-        ``"compiled"`` (default) runs the numba kernels; ``"reference"`` the readable NumPy
+        ``"compiled"`` (default) runs the compiled kernels (:mod:`flexarm._kernel`); ``"reference"`` the readable NumPy
         loop built from the public model functions, on a preparation through Taylor jets
         (slow: for testing and reading). The two agree to round-off; both run the built-in PID.
     controller : controller, str or None
@@ -300,20 +300,14 @@ def record(
     loops = {"compiled": _closed_loop_compiled, "reference": _closed_loop_reference}
     if engine not in loops:
         raise ParameterError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
-    try:
-        if controller is not None:
-            if engine != "compiled":
-                raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
-            from .stepping import run_controller
+    if controller is not None:
+        if engine != "compiled":
+            raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
+        from .stepping import run_controller
 
-            return run_controller(sc, controller, corrections=corrections)
-        prep = prepare(sc, corrections, engine=engine)
-        return _signals(prep, *loops[engine](prep))
-    except SystemError as exc:  # Ctrl-C that numba's dispatcher wrapped: the caller sees the Ctrl-C
-        stop = interruption(exc)
-        if stop is None:
-            raise
-        raise stop from None
+        return run_controller(sc, controller, corrections=corrections)
+    prep = prepare(sc, corrections, engine=engine)
+    return _signals(prep, *loops[engine](prep))
 
 
 def _closed_loop_compiled(prep: Prepared) -> np.ndarray:
@@ -486,22 +480,22 @@ def _signals(prep: Prepared, qa, qa_dot, qa_ddot, qm, qm_meas, tau_m, u_m, qm_re
 
 
 #: The CPU's vector extensions that decide which math routines NumPy dispatches to (its
-#: float64 sines, exponentials and powers use AVX-512 routines where ``avx512f`` is present)
-#: and what numba compiles for: recorded with every run (docs/formats.md, reproducibility).
+#: float64 sines, exponentials and powers use AVX-512 routines where ``avx512f`` is present):
+#: recorded with every run (docs/formats.md, reproducibility). The compiled kernels are the
+#: same machine code on every x86-64 CPU (setup.py: no -march, no -ffast-math).
 CPU_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512vl")
 
 
 @functools.cache
 def platform_json() -> str:
-    """Where a run was computed, as JSON: Python, NumPy and numba versions, the machine, the CPU
-    and its :data:`CPU_FLAGS`, and the environment variables that change NumPy's dispatch or
-    numba's target. Enough to tell whether two records can be equal to the bit (the same code
-    on the same kind of machine) or to round-off only (docs/model.md, reproducibility)."""
+    """Where a run was computed, as JSON: the Python and NumPy versions, the compiled kernels'
+    sources (the first 16 hex digits of their hash), the machine, the CPU and its
+    :data:`CPU_FLAGS`, and NPY_DISABLE_CPU_FEATURES where it changes NumPy's dispatch. Enough to
+    tell whether two records can be equal to the bit (the same code on the same kind of
+    machine) or to round-off only (docs/model.md, reproducibility)."""
     import json
     import os
     import platform
-
-    import numba
 
     cpu, flags = platform.processor(), set()
     try:
@@ -516,9 +510,9 @@ def platform_json() -> str:
     except OSError:
         pass
     info = {
-        "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+        "python": platform.python_version(), "numpy": np.__version__, "kernels": _kernel.native().SOURCE_HASH[:16],
         "system": platform.system(), "machine": platform.machine(), "cpu": cpu,
         "cpu_flags": [flag for flag in CPU_FLAGS if flag in flags],
-        **{name: os.environ[name] for name in ("NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME") if name in os.environ},
+        **{name: os.environ[name] for name in ("NPY_DISABLE_CPU_FEATURES",) if name in os.environ},
     }
     return json.dumps(info)
