@@ -595,27 +595,40 @@ def run_steps(out: str, repeat: int) -> tuple[dict[str, float], str]:
     return {name: statistics.median(v) for name, v in steps.items()}, heavy
 
 
-#: `flexarm run` with a thread running, which makes it compute the simulation in its own process
-#: after the imports of the dataset instead of in a forked one beside them (flexarm.cli._computed_aside).
-_RUN_UNFORKED = """
-import sys, threading
-threading.Thread(target=threading.Event().wait, daemon=True).start()
-from flexarm.cli import entry
-sys.argv[0] = "flexarm"
-entry()
-"""
+def cold_command(cmd: list[str]) -> tuple[float, float]:
+    """Wall time [s] and peak memory [MB] of ``cmd`` as its first run after an install: in a fresh
+    process, with flexarm's own modules compiled from source (a copy of the package without its
+    bytecode, first on the path, as after ``pip install -e .``; pip compiles the dependencies'
+    bytecode when it installs them). The kernels need nothing at run time: they were compiled
+    at install."""
+    with tempfile.TemporaryDirectory() as site, tempfile.TemporaryDirectory() as cwd:
+        shutil.copytree(Path(flexarm.__file__).parent, Path(site) / "flexarm",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        env = dict(first_run_env(), PYTHONPATH=site)
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}: {proc.stderr.read().decode()[-500:]}")
+        proc.stderr.close()
+    return wall, usage.ru_maxrss / 1024.0  # ru_maxrss in kB on Linux
 
 
 def section_command_line(repeat: int, readme: list[str]) -> list[str]:
-    """The second `flexarm run` to .nc: wall time, forked and not, where it goes step by step, the heavy packages."""
+    """`flexarm run` of sim1 on A: its first run (cold) and a second one, where the time goes step
+    by step, the heavy packages; the first scoring of the learner rts-fit on one record."""
     exe = shutil.which("flexarm") or str(Path(sys.executable).with_name("flexarm"))
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "r.nc")
         args = ["run", "--scenario", "sim1", "--path", "A", "--out", out]
+        cold_run, cold_run_mb = cold_command([exe, *args])
+        cold_score, cold_score_mb = cold_command([exe, "score", "--estimators", "rts-fit", "--scenarios", "sim2",
+                                                  "--paths", "A"])
         # the first run fills the caches a second run finds
         subprocess.run([exe, *args], check=True, capture_output=True, env=first_run_env())
-        commands = {"forked": [exe, *args], "unforked": [sys.executable, "-c", _RUN_UNFORKED, *args],
-                    "start": [sys.executable, "-c", "pass"]}
+        commands = {"run": [exe, *args], "start": [sys.executable, "-c", "pass"]}
         times: dict[str, list[float]] = {name: [] for name in commands}
         for _ in range(repeat):  # interleaved
             for name, cmd in commands.items():
@@ -623,23 +636,22 @@ def section_command_line(repeat: int, readme: list[str]) -> list[str]:
                 subprocess.run(cmd, check=True, capture_output=True)
                 times[name].append(time.perf_counter() - t0)
         steps, heavy = run_steps(out, repeat)
-    wall, unforked = statistics.median(times["forked"]), statistics.median(times["unforked"])
-    readme.append(f"- a second `flexarm run --scenario sim1 --path A` takes {wall:.2f} s of wall time, interpreter "
-                  "start included")
+    wall = statistics.median(times["run"])
+    readme.append(f"- a first `flexarm run --scenario sim1 --path A` after the install takes {cold_run:.2f} s of wall "
+                  f"time and {cold_run_mb:.0f} MB at most; a second one {wall:.2f} s, interpreter start included")
     rows = {"interpreter start and exit (`python -c pass`)": statistics.median(times["start"]), **steps}
-    sim = sum(v for k, v in steps.items() if k.startswith("simulation:"))
-    output = sum(v for k, v in steps.items() if k.startswith("output:"))
     return ["## Command line", "",
+            f"- first `flexarm run --scenario sim1 --path A --out r.nc` after the install (a fresh process, "
+            f"flexarm's modules compiled from source): **{cold_run:.2f} s** wall, peak memory "
+            f"**{cold_run_mb:.0f} MB** (targets <= 10 s and <= 500 MB; the kernels are compiled at install, "
+            "nothing at run time)",
+            f"- first `flexarm score --estimators rts-fit --scenarios sim2 --paths A` (one record: simulate, fit, "
+            f"smoother, the fit's uncertainty) likewise: **{cold_score:.2f} s** wall, {cold_score_mb:.0f} MB "
+            "(target: at most 15 s more than the first run)",
             f"- second `flexarm run --scenario sim1 --path A --out r.nc`, wall time including interpreter start "
             f"(median of {repeat}): **{wall:.2f} s** (target < 1.5 s)",
-            f"- the same command computing its simulation in its own process after the dataset's imports, instead of "
-            f"in a forked one beside them (a thread running; interleaved with the above): {unforked:.2f} s "
-            f"({unforked / wall:.2f}x the forked run's time)",
             f"- heavy packages in the process afterwards: {heavy.replace(',', ', ') or 'none'}", "",
-            f"Where the time goes: the same steps timed one by one in a fresh process (medians of {repeat}). After "
-            "importing flexarm the command forks: the child takes the steps marked simulation "
-            f"({sim * 1e3:.0f} ms here) and sends its record back, while the command takes those marked output "
-            f"({output * 1e3:.0f} ms), the imports first:", "",
+            f"Where the time goes: the same steps timed one by one in a fresh process (medians of {repeat}):", "",
             "| step | wall time |", "|---|---|",
             *[f"| {name} | {seconds * 1e3:.0f} ms |" for name, seconds in rows.items()], ""]
 
