@@ -25,6 +25,13 @@ class Soft(Pid):
         super().reset(ctx)
 
 
+class Interrupts(Pid):
+    def step(self, k, obs):
+        if k == 5:
+            raise KeyboardInterrupt
+        return super().step(k, obs)
+
+
 class Broken(Pid):
     def step(self, k, obs):
         if k == 5:
@@ -75,6 +82,15 @@ def test_run_with_a_bad_controller(in_controller_dir, capsys, spec, words):
     assert len(lines) == 1 and lines[0].startswith("flexarm run: error:"), err
     for w in words:
         assert w in lines[0], (w, lines[0])
+    assert not out.exists()
+
+
+def test_a_controller_raising_ctrl_c_interrupts_the_run(in_controller_dir, capsys):
+    """A KeyboardInterrupt in step is an interruption (exit 130), also from the simulation's own process."""
+    out = in_controller_dir / "r.nc"
+    status, stdout, err = run(["run", "--scenario", "sim1", "--path", "A", "--out", str(out),
+                               "--controller", "my_ctrl_cli:Interrupts"], capsys)
+    assert (status, err) == (130, "flexarm run: interrupted\n")
     assert not out.exists()
 
 

@@ -314,6 +314,18 @@ class Exits(Returns):
         return self.pid.step(k, obs)
 
 
+class BadArray:
+    """An object that claims to be an array, and fails to be one."""
+
+    def __array__(self, dtype=None, copy=None):
+        raise RuntimeError("no array\nfor you")
+
+
+class BadMessage(Exception):
+    def __str__(self):
+        raise RuntimeError("no message either")
+
+
 class BadReset(Returns):
     def reset(self, ctx):
         raise KeyError("gains")
@@ -324,17 +336,43 @@ class BadReset(Returns):
     (Returns([[1.0, 2.0]]), r"at sample 3 .* returned shape \(1, 2\)"),
     (Returns(np.array([np.nan, 1.0])), r"at sample 3 .* returned a non-finite torque \[nan, 1.0\]"),
     (Returns([np.inf, 0.0], at=0), r"at sample 0 .* non-finite torque \[inf, 0.0\]"),
-    (Returns("torque"), r"at sample 3 .* returned str, expected 2 motor torques"),
+    (Returns("torque"), r"at sample 3 .* returned strings 'torque'; expected 2 motor torques"),
+    (Returns(["1", "2"]), r"at sample 3 .* returned strings \['1', '2'\]; expected 2 motor torques \[N m\] as real numbers"),
+    (Returns([True, False]), r"returned booleans \[True, False\]"),
+    (Returns(np.array([True, False])), r"returned booleans array\(\[ True, False\]\)"),
+    (Returns(np.array([1 + 2j, 0])), r"returned complex numbers"),
+    (Returns([1.0, 1j]), r"returned complex numbers \[1.0, 1j\]"),
+    (Returns([10**400, 0]), r"returned a torque too large for a float: \[1000.*\.\.\..*, 0\]"),
+    (Returns(BadArray()), r"returned BadArray, which is not numbers \(RuntimeError: no array \| for you\)"),
+    (Returns([1.0] * 1_000_000), r"returned shape \(1000000,\)"),
+    (Returns([[1.0, "a"], 2.0]), r"returned list, which is not numbers \(ValueError: "),
+    (Raises(BadMessage(), at=2), r"at sample 2 .* raised BadMessage: \(its message cannot be shown"),
+    (Raises(ValueError("line one\nline two\n"), at=2), r"at sample 2 .* raised ValueError: line one \| line two$"),
     (Returns(None), r"at sample 3 .* returned NoneType"),
     (Returns({"a": 1}), r"at sample 3 .* returned dict"),
     (Raises(ZeroDivisionError("division by zero"), at=7), r"controller 'Raises' at sample 7 .* raised ZeroDivisionError: division by zero"),
     (Exits(4), r"controller 'Exits' at sample 3 .* called sys.exit\(4\)"),
     (BadReset(None), r"controller 'BadReset' in reset\(ctx\) raised KeyError"),
 ])
+@pytest.mark.filterwarnings("error")  # refused, not coerced with a warning (NumPy's ComplexWarning)
 def test_bad_controllers_give_one_line_errors(controller, match):
     with pytest.raises(ControllerError, match=match) as info:
         flexarm.simulate(flexarm.scenario("sim1", SHORT), controller=controller)
     assert "\n" not in str(info.value)
+
+
+def test_torques_are_real_numbers_of_any_numeric_type():
+    """Integers, NumPy scalars, fractions and Python integers of any size that fit a float are torques."""
+    from fractions import Fraction
+
+    for value in ([1, 2], (np.float32(1.0), np.int8(2)), np.array([1, 2], dtype=np.uint16), [Fraction(1), 2.0],
+                  [10**20, 2], np.array([1.0, 2.0], dtype=np.longdouble)):
+        tau = controllers.check_torque(value, "probe")
+        assert tau.dtype == np.float64 and tau.shape == (2,), value
+        assert tau[1] == 2.0 and (tau[0] == 1.0 or tau[0] == 1e20), value
+    with pytest.raises(ControllerError, match="non-finite torque"):  # beyond float64's range
+        controllers.check_torque(np.array([np.finfo(np.longdouble).max, 0.0], dtype=np.longdouble)
+                                 if np.finfo(np.longdouble).max > np.finfo(float).max else [np.inf, 0.0], "probe")
 
 
 def test_ctrl_c_interrupts_a_controller():

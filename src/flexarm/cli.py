@@ -161,8 +161,9 @@ def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str], 
             os.close(read)
             try:
                 result = (True, compute())
-            except Exception as exc:  # noqa: BLE001 (sent to the parent, which raises it)
-                if not isinstance(exc, FlexarmError):
+            except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 (sent to the parent, which raises it;
+                # a KeyboardInterrupt raised in the computation, e.g. by a controller, is an interruption there too)
+                if not isinstance(exc, (FlexarmError, KeyboardInterrupt)):
                     import traceback
 
                     exc.add_note(f"in the simulation process:\n{traceback.format_exc()}")

@@ -27,6 +27,7 @@ the compiled default to round-off).
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol, runtime_checkable
@@ -36,7 +37,7 @@ from numpy.typing import ArrayLike
 
 from . import plugins
 from .corrections import Corrections
-from .errors import ControllerError
+from .errors import ControllerError, describe, shown
 from .parameters import ControllerParameters, RobotParameters
 
 __all__ = [
@@ -243,31 +244,53 @@ def check_torque(value: object, who: str | Callable[[], str]) -> np.ndarray:
     """A controller's output as a float array of shape (2,) with finite values.
 
     ``who`` names the controller and the sample for the message (a string, or a function
-    returning one, called only when the output is refused).
+    returning one, called only when the output is refused). Accepted: real numbers (integers
+    or floats, Python's or NumPy's); refused, never coerced: strings, booleans, complex
+    numbers (whose imaginary part would be lost), objects that are not numbers.
 
     Raises
     ------
     ControllerError
-        Not numbers, a shape other than (2,), or a value that is not finite.
+        Not real numbers, a shape other than (2,), or a value that is not finite (or too large
+        for a float).
     """
     if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (2,):
         tau = value
     else:
-        try:
-            if value is None:
-                raise TypeError
-            tau = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ControllerError(
-                f"{_text(who)} returned {type(value).__name__}, expected 2 motor torques [N m]"
-            ) from None
-        if tau.shape != (2,):
-            raise ControllerError(
-                f"{_text(who)} returned shape {tau.shape}, expected (2,): one motor torque per joint [N m]"
-            )
+        tau = _real_pair(value, who)
     if not (math.isfinite(tau[0]) and math.isfinite(tau[1])):
         raise ControllerError(f"{_text(who)} returned a non-finite torque [{float(tau[0])!r}, {float(tau[1])!r}] N m")
     return tau
+
+
+def _real_pair(value: object, who: str | Callable[[], str]) -> np.ndarray:
+    """``value`` as two float64 torques, or the ControllerError saying why not."""
+    expected = "expected 2 motor torques [N m] as real numbers"
+    try:
+        a = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
+    except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
+        raise ControllerError(f"{_text(who)} returned {type(value).__name__}, which is not numbers "
+                              f"({describe(exc)}); {expected}") from None
+    if a.dtype.kind == "O" and a.size and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
+                                              for v in a.flat):
+        try:  # Python integers beyond 64 bits, fractions, decimals: real numbers all the same
+            a = a.astype(float)
+        except OverflowError:
+            raise ControllerError(f"{_text(who)} returned a torque too large for a float: {shown(value)}; "
+                                  f"{expected}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise ControllerError(f"{_text(who)} returned {shown(value)}, which is not numbers "
+                                  f"({describe(exc)}); {expected}") from None
+    if a.dtype.kind not in "iuf":
+        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(a.dtype.kind)
+        what = f"{kind} {shown(value)}" if kind else f"{type(value).__name__} {shown(value)}"
+        raise ControllerError(f"{_text(who)} returned {what}; {expected}")
+    if a.shape != (2,):
+        raise ControllerError(
+            f"{_text(who)} returned shape {a.shape}, expected (2,): one motor torque per joint [N m]"
+        )
+    with np.errstate(over="ignore"):  # a float128 beyond float64's range becomes inf: refused as not finite
+        return a.astype(np.float64)
 
 
 def _text(who: str | Callable[[], str]) -> str:

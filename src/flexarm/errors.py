@@ -9,6 +9,8 @@ Each message says what was wrong, where (file, line, field, time) and what is ac
 
 from __future__ import annotations
 
+import reprlib
+
 __all__ = [
     "FlexarmError",
     "ParameterError",
@@ -22,6 +24,8 @@ __all__ = [
     "ControllerError",
     "ClusterError",
     "FlexarmWarning",
+    "shown",
+    "describe",
 ]
 
 
@@ -93,3 +97,48 @@ def interruption(exc: BaseException) -> KeyboardInterrupt | None:
     while exc is not None and not isinstance(exc, KeyboardInterrupt):
         exc = exc.__cause__ if isinstance(exc, SystemError) else None
     return exc
+
+
+#: How much of a refused value a message echoes: a few elements of a sequence, a few levels of
+#: nesting, the start of a long string (reprlib's abbreviations, "..." for the rest). A message
+#: is one line that says what was wrong; a list of a million masses echoed in full made it 5 MB.
+_SHOWN = reprlib.Repr()
+_SHOWN.maxlevel = 3
+_SHOWN.maxtuple = _SHOWN.maxlist = _SHOWN.maxarray = _SHOWN.maxdict = _SHOWN.maxset = 4
+_SHOWN.maxfrozenset = _SHOWN.maxdeque = 4
+_SHOWN.maxstring, _SHOWN.maxlong, _SHOWN.maxother = 60, 40, 60
+
+#: The longest text of someone else's exception that a message quotes [characters].
+_MESSAGE_CHARS = 300
+
+
+def shown(value: object) -> str:
+    """``repr(value)`` abbreviated for a one-line message (what every message that echoes a value uses).
+
+    Examples
+    --------
+    >>> shown([1.0] * 1_000_000)
+    '[1.0, 1.0, 1.0, 1.0, ...]'
+    """
+    try:
+        return _SHOWN.repr(value)
+    except Exception:  # noqa: BLE001 (a value whose repr raises is still refused with a message)
+        return f"<{type(value).__name__} object>"
+
+
+def describe(exc: BaseException) -> str:
+    """``"Type: message"`` of someone else's exception on one line (a plugin's, a library's).
+
+    The message's lines are joined with " | " and cut to a few hundred characters; an
+    exception whose ``__str__`` itself raises is named by its type.
+    """
+    try:
+        text = str(exc)
+    except Exception:  # noqa: BLE001
+        text = "(its message cannot be shown: its __str__ raised)"
+    if not isinstance(text, str):  # pragma: no cover (str() returns a str)
+        text = ""
+    text = " | ".join(line.strip() for line in text.splitlines() if line.strip())
+    if len(text) > _MESSAGE_CHARS:
+        text = text[: _MESSAGE_CHARS - 3] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

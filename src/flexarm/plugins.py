@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable, Iterator, Mapping
 from typing import TypeVar
 
-from .errors import FlexarmError, interruption
+from .errors import FlexarmError, describe, interruption, shown
 
 __all__ = ["load", "guard"]
 
@@ -52,9 +52,9 @@ def load(
         own message is included), a missing attribute, or one that is not callable.
     """
     if callable(spec):
-        return getattr(spec, "__name__", repr(spec)), spec
+        return getattr(spec, "__name__", None) or shown(spec), spec
     if not isinstance(spec, str):
-        raise error(f"{kind} {spec!r}: must be a name, 'module:callable' or a callable")
+        raise error(f"{kind} {shown(spec)}: must be a name, 'module:callable' or a callable")
     if spec in builtins:
         return spec, builtins[spec]
     if ":" not in spec:
@@ -66,7 +66,7 @@ def load(
         with _cwd_on_path():
             module = importlib.import_module(module_name)
     except (Exception, SystemExit) as exc:  # ImportError, or what the module raises (or exits) on import
-        why = f"sys.exit({exc.code!r})" if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {exc}"
+        why = f"sys.exit({shown(exc.code)})" if isinstance(exc, SystemExit) else describe(exc)
         raise error(f"{kind} {spec!r}: cannot import module {module_name!r} ({why}); {_where()}") from None
     obj: object = module
     for part in attr.split("."):
@@ -139,5 +139,5 @@ class guard:
             raise stop
         what = self.what() if callable(self.what) else self.what
         if isinstance(exc, SystemExit):
-            raise self.error(f"{what} called sys.exit({exc.code!r})") from exc
-        raise self.error(f"{what} raised {type(exc).__name__}: {exc}") from exc
+            raise self.error(f"{what} called sys.exit({shown(exc.code)})") from exc
+        raise self.error(f"{what} raised {describe(exc)}") from exc
