@@ -8,8 +8,10 @@ recorded signals, and statistics of the noise.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -18,9 +20,9 @@ from scipy.integrate import solve_ivp
 
 from flexarm import _kernel, accelerometer, dynamics, effects, kinematics, metrics, paths, simulate, simulation
 from flexarm.controllers import Pid
-from flexarm.errors import ScenarioError, SimulationError
-from flexarm.parameters import ControllerParameters, RobotParameters
-from flexarm.scenarios import CALIBRATION_ERROR, TCP_ACCURACY, scenario
+from flexarm.errors import ParameterError, ScenarioError, SimulationError
+from flexarm.parameters import TS_RANGE, ControllerParameters, RobotParameters
+from flexarm.scenarios import CALIBRATION_ERROR, MIN_TCP_ACCURACY, TCP_ACCURACY, scenario
 
 P0 = RobotParameters.nominal()
 TS = 1e-3
@@ -280,6 +282,47 @@ def test_substeps_follow_the_fastest_dynamics():
     # a tighter budget: steps shorter by (budget / 1 um)^(1/3)
     assert simulation.substeps(1e-3, nominal, tcp_accuracy=1e-7) == 7
     assert simulation.substeps(1e-3, nominal, tcp_accuracy=1e-9) == 29
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(k_low=(1e308, 1e308), k_high=(1e308, 1e308)), ["spring_frequency = 5.4e+153 rad/s", "k_high = [1e+308, 1e+308]"]),
+    (dict(k_low=(1e12, 1e12), k_high=(1e12, 1e12)), ["spring_frequency = 5.4e+05 rad/s", "needs 1.08e+03 RK4 steps"]),
+    (dict(jm=(1e-300, 1e-300)), ["friction_rate = 2.5e+301 1/s", "jm = [1e-300, 1e-300]"]),
+    (dict(f_c=(1e308, 1e308), alpha=(1e308, 1e308)), ["friction_rate = inf 1/s", "an unbounded number of RK4 steps"]),
+    (dict(d=(1e-6, 1e-6)), ["feed-forward's deflection ODE, of rate k_high / d = 1e+12 1/s", "d = [1e-06, 1e-06]"]),
+])
+def test_a_robot_too_stiff_to_integrate_is_refused_before_anything_runs(change, words, monkeypatch):
+    """More than MAX_SUBSTEPS RK4 steps per sample: one line naming the rate and the parameters, no warning,
+    before the path is sampled or a kernel called (a 68-line numba TypingError, or minutes of running, before)."""
+    sc = scenario("sim1", "A", robot=P0.replace(**change))
+    monkeypatch.setattr(type(sc.path), "sample", lambda *a, **k: pytest.fail("the path was sampled"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NumPy overflow warning on the way
+        with pytest.raises(ParameterError) as info:
+            simulate(sc)
+    text = str(info.value)
+    assert text.startswith("scenario sim1 on path A: ") and "\n" not in text
+    assert f"more than MAX_SUBSTEPS = {simulation.MAX_SUBSTEPS}" in text
+    for w in words:
+        assert w in text, (w, text)
+
+
+def test_the_step_cap_admits_every_nominal_setting():
+    """The nominal robot at the longest sample period and the tightest budget: under the cap, as documented."""
+    n = simulation.substeps(TS_RANGE[1], P0, tcp_accuracy=MIN_TCP_ACCURACY)
+    assert n == 289 and n <= simulation.MAX_SUBSTEPS
+
+
+def test_the_filter_refuses_a_model_too_stiff_to_integrate():
+    """The EKF integrates its model with the same rule: a model over the cap is an EstimatorError naming the filter."""
+    from flexarm.errors import EstimatorError
+    from flexarm.estimators import estimator_input, kalman
+
+    sc = scenario("sim1", SHORT)
+    inp = estimator_input(simulate(sc), sc)
+    stiff = dataclasses.replace(inp, model=inp.model.replace(jm=(1e-12, 1e-12)))
+    with pytest.raises(EstimatorError, match=r"^ekf: its model of the robot: the motors' friction_rate = .* more than MAX_SUBSTEPS"):
+        kalman.ekf(stiff)
 
 
 def test_friction_rate_is_the_stiff_eigenvalue():

@@ -17,7 +17,6 @@ set (which differs from the robot's under model errors):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -63,9 +62,21 @@ class FeedForward:
 
 
 def ode_substeps(ts: float, params: RobotParameters) -> int:
-    """RK4 steps per sample period ``ts`` [s] of the deflection ODE of the damped joints (at least 1)."""
+    """RK4 steps per sample period ``ts`` [s] of the deflection ODE of the damped joints (at least 1).
+
+    Raises
+    ------
+    ParameterError
+        More than :data:`flexarm.simulation.MAX_SUBSTEPS` (names the rate ``k_high / d``).
+    """
+    from .simulation import step_count
+
     rates = [params.k_high[i] / params.d[i] for i in range(2) if params.d[i] > 0.0]
-    return max(1, math.ceil(ts * max(rates, default=0.0) / _ODE_STEP_PER_TIME_CONSTANT))
+    rate = max(rates, default=0.0)
+    return step_count(ts * rate / _ODE_STEP_PER_TIME_CONSTANT,
+                      f"the feed-forward's deflection ODE, of rate k_high / d = {rate:.3g} 1/s "
+                      f"(k_high = [{params.k_high[0]:.3g}, {params.k_high[1]:.3g}] N m/rad, "
+                      f"d = [{params.d[0]:.3g}, {params.d[1]:.3g}] N m s/rad), at Ts = {ts:g} s,")
 
 
 def feedforward(

@@ -20,7 +20,7 @@ from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
 from .errors import ParameterError, ScenarioError, SimulationError, interruption
-from .feedforward import FeedForward, feedforward
+from .feedforward import FeedForward, feedforward, ode_substeps
 from .parameters import RobotParameters
 from .paths import PathSample
 from .scenarios import TCP_ACCURACY, Scenario
@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "simulate", "SIGNALS", "STREAMS", "FRICTION_STEP", "SPRING_STEP", "ACCURACY_ORDER",
-    "substeps", "friction_rate", "spring_frequency", "prepare", "Prepared", "record", "Record", "COORDS",
+    "substeps", "MAX_SUBSTEPS", "step_count", "friction_rate", "spring_frequency", "prepare", "Prepared", "record", "Record", "COORDS",
 ]
 
 #: The RK4 step at the default accuracy budget, in units of the motors' fastest time constant
@@ -54,6 +54,16 @@ SPRING_STEP = 0.5
 #: Measured order of the worst tcp error in the step size, sub-steps 3-30 per 1 ms with the
 #: refinement: a budget ``a`` tighter than 1 um takes steps ``(a / 1 um)^(1/3)`` times shorter.
 ACCURACY_ORDER = 3
+
+#: The most RK4 steps per sample period a run may take (:func:`substeps`, and the feed-forward's
+#: deflection ODE, :func:`flexarm.feedforward.ode_substeps`). The nominal robot takes 3 at Ts = 1 ms
+#: and 289 at the extremes accepted (Ts = 10 ms and a 1 nm budget). A step of the closed loop costs
+#: 0.83 us per sample (sim1 on A, 29 against 3 steps per sample: 80 and 9.1 ms, 2026-12-24), so
+#: 1000 steps per sample make path A's 3301 samples take 2.7 s instead of 9 ms, a 1000-run batch
+#: 45 min. A scenario that needs more (springs or a friction far stiffer than any real robot's, a
+#: motor far lighter; 1e16 N m/rad needs 1e5 steps, 1e308 overflows) is refused before anything
+#: runs, naming the rate and its parameters.
+MAX_SUBSTEPS = 1000
 
 #: The run's random streams, spawned from its seed in this order (one per effect), so that the
 #: motor-angle noise does not depend on the accelerometer settings, and vice versa.
@@ -116,8 +126,9 @@ def friction_rate(robot: RobotParameters) -> float:
     eigenvalue of the robot's equations (7.5e3 1/s at the nominal parameters).
     """
     eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
-    slope = np.asarray(robot.f_d) + np.asarray(robot.f_c) * np.asarray(robot.alpha)
-    return float(np.max((slope + np.asarray(robot.d) / eta**2) / jm))
+    with np.errstate(over="ignore", invalid="ignore"):  # extreme parameters give inf, refused by substeps
+        slope = np.asarray(robot.f_d) + np.asarray(robot.f_c) * np.asarray(robot.alpha)
+        return float(np.max((slope + np.asarray(robot.d) / eta**2) / jm))
 
 
 def spring_frequency(robot: RobotParameters) -> float:
@@ -125,18 +136,41 @@ def spring_frequency(robot: RobotParameters) -> float:
 
     ``omega^2 <= sum_i k_high_i (1 / lambda_min(M_a) + 1 / (jm_i eta_i^2))`` (each spring
     between its motor and the arm; ``M_a`` is affine in ``sin qa2``, so its smallest eigenvalue
-    is smallest at ``sin qa2 = +-1``). 457 rad/s at the nominal parameters.
+    is smallest at ``sin qa2 = +-1``). 457 rad/s at the nominal parameters; inf or nan where
+    extreme parameters overflow.
     """
     poses = [[0.0, -math.pi / 2], [0.0, math.pi / 2]]
-    lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix(poses, robot))
-    eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
-    return float(math.sqrt(np.sum(np.asarray(robot.k_high) * (1.0 / lam + 1.0 / (jm * eta**2)))))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # inf or nan, refused by substeps
+        lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix(poses, robot))
+        eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
+        return float(np.sqrt(np.sum(np.asarray(robot.k_high) * (1.0 / lam + 1.0 / (jm * eta**2)))))
 
 
 def _smallest_eigenvalue(m: np.ndarray) -> float:
     """Of a symmetric 2x2 matrix."""
     mean, half_diff = 0.5 * (m[0, 0] + m[1, 1]), 0.5 * (m[0, 0] - m[1, 1])
     return float(mean - math.hypot(half_diff, m[0, 1]))
+
+
+def step_count(steps: float, why: str) -> int:
+    """``ceil(steps)`` (at least 1) RK4 steps per sample period, or a one-line refusal.
+
+    ``steps`` is the exact (real) number the step rule asks for, ``why`` the rate that forces
+    it, with its value (for the message).
+
+    Raises
+    ------
+    ParameterError
+        More than :data:`MAX_SUBSTEPS` steps, or not a finite number (parameters so extreme that
+        the rate overflows).
+    """
+    if not steps <= MAX_SUBSTEPS:  # also nan
+        count = f"{steps:.3g}" if math.isfinite(steps) else "an unbounded number of"
+        raise ParameterError(
+            f"{why} needs {count} RK4 steps per sample period, more than MAX_SUBSTEPS = {MAX_SUBSTEPS} "
+            "(flexarm.simulation): far stiffer or faster than any real robot; check the parameters"
+        )
+    return max(1, math.ceil(steps))
 
 
 @functools.lru_cache(maxsize=256)
@@ -146,7 +180,7 @@ def substeps(ts: float, robot: RobotParameters, *, tcp_accuracy: float = TCP_ACC
     The fewest steps with ``h * friction_rate <= FRICTION_STEP`` and ``h * spring_frequency
     <= SPRING_STEP``, both scaled by ``(tcp_accuracy / TCP_ACCURACY)^(1/ACCURACY_ORDER)``.
     3 at the nominal parameters and Ts = 1 ms; the kernel refines the samples where a motor's
-    friction switches (:func:`flexarm._kernel.rk4_interval`).
+    friction switches (:func:`flexarm._kernel.rk4_interval`). At most :data:`MAX_SUBSTEPS`.
     Cached: an integer that depends on the arguments' values only (the spring modes' bound costs
     0.07 ms of each run otherwise).
 
@@ -159,10 +193,29 @@ def substeps(ts: float, robot: RobotParameters, *, tcp_accuracy: float = TCP_ACC
     tcp_accuracy : float
         Budget [m], :data:`~flexarm.scenarios.MIN_TCP_ACCURACY` to
         :data:`~flexarm.scenarios.TCP_ACCURACY` (the default, 1 um).
+
+    Raises
+    ------
+    ParameterError
+        More than :data:`MAX_SUBSTEPS` steps (names the rate that needs them, and its value).
     """
     scale = (tcp_accuracy / TCP_ACCURACY) ** (1.0 / ACCURACY_ORDER)
-    rate = max(friction_rate(robot) / FRICTION_STEP, spring_frequency(robot) / SPRING_STEP)
-    return max(1, math.ceil(ts * rate / scale - 1e-9))
+    friction, spring = friction_rate(robot), spring_frequency(robot)
+    by_friction, by_spring = ts * (friction / FRICTION_STEP) / scale, ts * (spring / SPRING_STEP) / scale
+    if math.isnan(by_friction) or (not math.isnan(by_spring) and by_friction >= by_spring):
+        why = (f"the motors' friction_rate = {friction:.3g} 1/s ((f_d + f_c alpha + d / eta^2) / jm; "
+               f"f_c = {_pair(robot.f_c)} N m, alpha = {_pair(robot.alpha)} s/rad, d = {_pair(robot.d)} N m s/rad, "
+               f"jm = {_pair(robot.jm)} kg m^2)")
+        steps = by_friction
+    else:
+        why = (f"the springs' spring_frequency = {spring:.3g} rad/s (k_high = {_pair(robot.k_high)} N m/rad "
+               f"over the inertias, jm = {_pair(robot.jm)} kg m^2)")
+        steps = by_spring
+    return step_count(steps - 1e-9, f"{why} at Ts = {ts:g} s and tcp_accuracy = {tcp_accuracy:g} m")
+
+
+def _pair(v: tuple[float, float]) -> str:
+    return f"[{v[0]:.3g}, {v[1]:.3g}]"
 
 
 @dataclass(frozen=True)
@@ -208,6 +261,11 @@ def prepare(
     robot = sc.complexity.apply(sc.robot)
     ffw_robot = sc.complexity.apply(sc.ffw_robot)
     ts = sc.ts
+    try:  # first: a robot too stiff to integrate is refused before anything is computed (or compiled)
+        n_sub = substeps(ts, robot, tcp_accuracy=sc.tcp_accuracy)
+        ode_substeps(ts, ffw_robot)  # and so is a feed-forward's deflection ODE
+    except ParameterError as exc:
+        raise ParameterError(f"scenario {sc.name} on path {sc.path.name}: {exc}") from None
     sample = sc.path.sample(ffw_robot, ts, limits=sc.limits, engine=engine)
     ff = feedforward(sample, ffw_robot, ts, engine=engine)
     q0, _ = dynamics.static_equilibrium(sample.qa[0, 0], robot)
@@ -228,7 +286,6 @@ def prepare(
         acc_drift = sc.drift_walk.offset(n, ts, _stream(sc.seed, "drift_walk"))
     else:
         acc_drift = np.zeros((n, 2))
-    n_sub = substeps(ts, robot, tcp_accuracy=sc.tcp_accuracy)
     return Prepared(sc, robot, ffw_robot, sample, ff, x0, qm_noise, acc_noise, acc_drift, n_sub, corrections, qm_ref, tau_ffw)
 
 

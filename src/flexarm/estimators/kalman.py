@@ -30,7 +30,7 @@ import numpy as np
 from .. import dynamics, kinematics
 from .. import _kernel
 from ..effects import ResolverRipple, TorqueRipple
-from ..errors import EstimatorError
+from ..errors import EstimatorError, ParameterError
 from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
 
@@ -407,10 +407,14 @@ def run_filter(inp: EstimatorInput, layout: Layout = PLAIN, noise: EkfNoise | No
         jw = np.ascontiguousarray(score_jacobian, dtype=float)
         if jw.ndim != 3 or jw.shape[:2] != (inp.n, 4):
             raise EstimatorError(f"{name}: score_jacobian must have shape ({inp.n}, 4, p), got {jw.shape}")
+    try:
+        n_sub = substeps(inp.ts, model)
+    except ParameterError as exc:  # a model too stiff to integrate (a fitted or given one)
+        raise EstimatorError(f"{name}: its model of the robot: {exc}") from None
     xs, xps, Ps, Pps, Phis, white, logdet, k_fail, score_cov = _kernel.filter_pass(
         _kernel.pack_robot(model), np.zeros(_kernel.N_EFFECTS), settings, _readonly(inp.qm_meas),
         _readonly(inp.acc_meas), _readonly(inp.tau_m), x0, p0, inp.ts,
-        substeps(inp.ts, model), idm, ib, im, ir, covariance or smooth, jw,
+        n_sub, idm, ib, im, ir, covariance or smooth, jw,
     )
     if k_fail < inp.n:
         raise EstimatorError(
