@@ -332,7 +332,7 @@ class BadReset(Returns):
 
 
 @pytest.mark.parametrize("controller, match", [
-    (Returns(np.zeros(3)), r"controller 'Returns' at sample 3 \(t = 0.0030 s\) returned shape \(3,\), expected \(2,\)"),
+    (Returns(np.zeros(3)), r"controller 'Returns' at sample 3 \(t = 0.0030 s\) returned shape \(3,\); expected 2 motor torques \[N m\] as real numbers, shape \(2,\): one per joint$"),
     (Returns([[1.0, 2.0]]), r"at sample 3 .* returned shape \(1, 2\)"),
     (Returns(np.array([np.nan, 1.0])), r"at sample 3 .* returned a non-finite torque \[nan, 1.0\]"),
     (Returns([np.inf, 0.0], at=0), r"at sample 0 .* non-finite torque \[inf, 0.0\]"),
@@ -342,7 +342,7 @@ class BadReset(Returns):
     (Returns(np.array([True, False])), r"returned booleans array\(\[ True, False\]\)"),
     (Returns(np.array([1 + 2j, 0])), r"returned complex numbers"),
     (Returns([1.0, 1j]), r"returned complex numbers \[1.0, 1j\]"),
-    (Returns([10**400, 0]), r"returned a torque too large for a float: \[1000.*\.\.\..*, 0\]"),
+    (Returns([10**400, 0]), r"returned a number too large for a float: \[1000.*\.\.\..*, 0\]"),
     (Returns(BadArray()), r"returned BadArray, which is not numbers \(RuntimeError: no array \| for you\)"),
     (Returns([1.0] * 1_000_000), r"returned shape \(1000000,\)"),
     (Returns([[1.0, "a"], 2.0]), r"returned list, which is not numbers \(ValueError: "),

@@ -111,6 +111,57 @@ def test_divergence_ends_the_episode():
     assert obs in env.observation_space
 
 
+def test_a_step_after_the_end_needs_a_reset():
+    """Gymnasium's Env.step: once terminated, reset() must be called; a step is refused (ResetNeeded), both
+    after the last sample and after a divergence, and reset() starts a new episode."""
+    env = make()
+    with pytest.raises(gymnasium.error.ResetNeeded):  # before reset: Gymnasium's OrderEnforcing, and ours
+        env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(fgym.ResetNeeded, match=r"^Cannot call TrackingEnv.step\(\) before calling reset\(\)$"):
+        env.unwrapped.step(np.zeros(2, dtype=np.float32))
+    episode(env, 0)
+    with pytest.raises(fgym.ResetNeeded, match=r"after the episode ended \(its last sample, 350, was reached\): call reset"):
+        env.step(np.zeros(2, dtype=np.float32))
+    big = make(max_torque=1e4)
+    big.reset(seed=0)
+    done = False
+    while not done:
+        _, _, done, _, info = big.step(np.array([1.0, -1.0], dtype=np.float32))
+    with pytest.raises(fgym.ResetNeeded, match=r"after the episode ended \((the robot diverged|the observation left its bounds) at sample"):
+        big.step(np.zeros(2, dtype=np.float32))
+    assert isinstance(fgym.ResetNeeded("x"), flexarm.errors.ControllerError)  # one line from the command line too
+    big.reset(seed=0)
+    assert big.step(np.zeros(2, dtype=np.float32))[2] is False  # a new episode
+
+
+@pytest.mark.parametrize("action, words", [
+    ([np.nan, 0.0], "the action [nan, 0.0], which is not finite"),
+    (np.array([0.0, np.inf], dtype=np.float32), "which is not finite"),
+    (None, "the action NoneType None; expected 2 numbers in [-1, 1] (action_space) as real numbers"),
+    (["1", "1"], "the action strings ['1', '1']"),
+    ([True, False], "the action booleans [True, False]"),
+    ([1j, 0.0], "the action complex numbers"),
+    ([0.0, 0.0, 0.0], "the action shape (3,)"),
+    (np.zeros((1, 2)), "the action shape (1, 2)"),
+    (0.5, "the action shape ()"),
+    ([[0.0], 0.0], "the action list, which is not numbers"),
+])
+@pytest.mark.filterwarnings("error")
+def test_a_bad_action_is_refused_and_the_episode_goes_on(action, words):
+    """Not an element of action_space's kind (two finite reals; values beyond [-1, 1] are clipped): InvalidAction,
+    one line, and the episode is where it was (not a divergence)."""
+    env = make()
+    env.reset(seed=0)
+    env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(fgym.InvalidAction) as info:
+        env.step(action)
+    text = str(info.value)
+    assert text.startswith("TrackingEnv.step at sample 1 was given ") and words in text and "\n" not in text, text
+    assert isinstance(info.value, gymnasium.error.InvalidAction) and isinstance(info.value, flexarm.errors.ControllerError)
+    obs, reward, terminated, truncated, step_info = env.step(np.zeros(2, dtype=np.float32))
+    assert step_info["k"] == 2 and not terminated and "diverged" not in step_info
+
+
 def test_frames_show_the_arm_moving():
     env = make(render_mode="rgb_array")
     env.reset(seed=0)

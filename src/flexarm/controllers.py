@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike
 
 from . import plugins
 from .corrections import Corrections
-from .errors import ControllerError, describe, shown
+from .errors import ControllerError, FlexarmError, describe, shown
 from .parameters import ControllerParameters, RobotParameters
 
 __all__ = [
@@ -263,32 +263,30 @@ def check_torque(value: object, who: str | Callable[[], str]) -> np.ndarray:
     return tau
 
 
-def _real_pair(value: object, who: str | Callable[[], str]) -> np.ndarray:
-    """``value`` as two float64 torques, or the ControllerError saying why not."""
-    expected = "expected 2 motor torques [N m] as real numbers"
+def _real_pair(value: object, who: str | Callable[[], str], expected: str = "2 motor torques [N m]", *,
+               verb: str = "returned", error: type[FlexarmError] = ControllerError) -> np.ndarray:
+    """``value`` as two float64 numbers (any real numeric type), or ``error``: "{who} {verb} ...; expected {expected}"."""
+    expected = f"expected {expected} as real numbers"
     try:
         a = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
     except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
-        raise ControllerError(f"{_text(who)} returned {type(value).__name__}, which is not numbers "
-                              f"({describe(exc)}); {expected}") from None
+        raise error(f"{_text(who)} {verb} {type(value).__name__}, which is not numbers "
+                    f"({describe(exc)}); {expected}") from None
     if a.dtype.kind == "O" and a.size and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
                                               for v in a.flat):
         try:  # Python integers beyond 64 bits, fractions, decimals: real numbers all the same
             a = a.astype(float)
         except OverflowError:
-            raise ControllerError(f"{_text(who)} returned a torque too large for a float: {shown(value)}; "
-                                  f"{expected}") from None
+            raise error(f"{_text(who)} {verb} a number too large for a float: {shown(value)}; {expected}") from None
         except Exception as exc:  # noqa: BLE001
-            raise ControllerError(f"{_text(who)} returned {shown(value)}, which is not numbers "
-                                  f"({describe(exc)}); {expected}") from None
+            raise error(f"{_text(who)} {verb} {shown(value)}, which is not numbers "
+                        f"({describe(exc)}); {expected}") from None
     if a.dtype.kind not in "iuf":
         kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(a.dtype.kind)
         what = f"{kind} {shown(value)}" if kind else f"{type(value).__name__} {shown(value)}"
-        raise ControllerError(f"{_text(who)} returned {what}; {expected}")
+        raise error(f"{_text(who)} {verb} {what}; {expected}")
     if a.shape != (2,):
-        raise ControllerError(
-            f"{_text(who)} returned shape {a.shape}, expected (2,): one motor torque per joint [N m]"
-        )
+        raise error(f"{_text(who)} {verb} shape {a.shape}; {expected}, shape (2,): one per joint")
     with np.errstate(over="ignore"):  # a float128 beyond float64's range becomes inf: refused as not finite
         return a.astype(np.float64)
 

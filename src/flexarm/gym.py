@@ -29,7 +29,9 @@ reward
 termination
     When the last sample is reached (the last sample's torque is then the PID's, so the run is
     complete), or if the robot diverges or leaves the observation bounds (reward
-    :data:`DIVERGED_REWARD`, ``info["diverged"]`` says why).
+    :data:`DIVERGED_REWARD`, ``info["diverged"]`` says why). As Gymnasium's ``Env.step``
+    documents, an ended episode needs ``reset()``: a further step raises :class:`ResetNeeded`;
+    an action that is not two finite real numbers raises :class:`InvalidAction`.
 
 A zero action gives the built-in PID's run: the true motion equals that of
 ``flexarm.simulate(flexarm.scenario(scenario, path, seed=s))`` to round-off after
@@ -53,12 +55,20 @@ except ImportError:  # pragma: no cover (the extra is installed in the test envi
     raise ImportError('flexarm.gym needs Gymnasium: pip install "flexarm[gym]"') from None
 
 from . import kinematics
-from .controllers import Pid
-from .errors import SimulationError
+from .controllers import Pid, _real_pair
+from .errors import ControllerError, SimulationError, shown
 from .scenarios import scenario as make_scenario
 from .stepping import Simulator
 
-__all__ = ["TrackingEnv", "ENV_ID", "DIVERGED_REWARD"]
+__all__ = ["TrackingEnv", "ENV_ID", "DIVERGED_REWARD", "InvalidAction", "ResetNeeded"]
+
+
+class InvalidAction(gymnasium.error.InvalidAction, ControllerError):
+    """An action that is not two finite real numbers (Gymnasium's error, and flexarm's ControllerError)."""
+
+
+class ResetNeeded(gymnasium.error.ResetNeeded, ControllerError):
+    """``step`` before ``reset`` or after the episode ended (Gymnasium's error, and flexarm's ControllerError)."""
 
 #: The registered id.
 ENV_ID = "flexarm/Tracking-v0"
@@ -106,6 +116,7 @@ class TrackingEnv(gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._pid = Pid()
         self._obs = None
+        self._ended: str | None = None  # why the episode ended (a step needs a reset then)
         self._canvas = None
         self._trace: list[np.ndarray] = []
 
@@ -121,35 +132,57 @@ class TrackingEnv(gymnasium.Env):
         run_seed = seed if seed is not None else int(self.np_random.integers(2**63 - 1))
         self._sim = Simulator(self._make(run_seed))
         self._obs = self._sim.reset()
+        self._ended = None
         self._pid.reset(self._sim.context)
         self._trace = [self._sim.truth().P]
         return self._observation(self._obs, 0), {"seed": run_seed, "k": 0, "t": 0.0}
 
     def step(self, action):  # noqa: ANN001, ANN201
-        """Hold PID + feed-forward + ``max_torque * action`` over the current sample; observe the next."""
-        sim = self._sim
+        """Hold PID + feed-forward + ``max_torque * action`` over the current sample; observe the next.
+
+        As Gymnasium's ``Env.step`` documents, an episode that has ended (``terminated``) needs
+        :meth:`reset` before the next step.
+
+        Raises
+        ------
+        ResetNeeded
+            Called before :meth:`reset`, or after the episode ended (its last sample, or a divergence).
+        InvalidAction
+            An action that is not two finite real numbers (NaN, None, strings, booleans, complex
+            numbers, another shape); finite values outside [-1, 1] are clipped.
+        """
         if self._obs is None:
-            raise RuntimeError("TrackingEnv.step before reset(): call reset() first")
+            raise ResetNeeded("Cannot call TrackingEnv.step() before calling reset()")
+        sim = self._sim
+        if self._ended is not None:
+            raise ResetNeeded(f"Cannot call TrackingEnv.step() after the episode ended ({self._ended}): "
+                              "call reset() to start a new one")
         k = sim.k
-        extra = self.max_torque * np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        a = _real_pair(action, lambda: f"TrackingEnv.step at sample {k}", "2 numbers in [-1, 1] (action_space)",
+                       verb="was given the action", error=InvalidAction)
+        if not np.all(np.isfinite(a)):
+            raise InvalidAction(f"TrackingEnv.step at sample {k} was given the action {shown(action)}, which is not "
+                                "finite; expected 2 numbers in [-1, 1] (action_space)")
+        extra = self.max_torque * np.clip(a, -1.0, 1.0)
         try:
             obs = sim._advance(self._pid.step(k, self._obs) + extra)
             if k + 2 == sim.n:  # the last sample's torque: the PID's, so the run is complete
                 sim._advance(self._pid.step(k + 1, obs))
         except SimulationError as exc:
-            self._obs = None
+            self._ended = f"the robot diverged at sample {k}"
             return self._observation_failed(), DIVERGED_REWARD, True, False, {"k": k, "diverged": str(exc)}
         self._obs = obs
         truth = sim.truth()
         self._trace.append(truth.P)
         ob = self._observation(obs, k + 1)
         info: dict[str, Any] = {"k": k + 1, "t": (k + 1) * sim.scenario.ts}
-        terminated = sim.done
+        if sim.done:
+            self._ended = f"its last sample, {k + 1}, was reached"
         if not self.observation_space.contains(ob):
-            info["diverged"] = f"the observation left its bounds at sample {k + 1}"
+            self._ended = info["diverged"] = f"the observation left its bounds at sample {k + 1}"
             return np.clip(ob, self.observation_space.low, self.observation_space.high), DIVERGED_REWARD, True, False, info
         reward = -1e3 * float(np.hypot(*(truth.P - sim.context.P_ref[k + 1])))
-        return ob, reward, terminated, False, info
+        return ob, reward, sim.done, False, info
 
     def _observation_failed(self) -> np.ndarray:
         return np.zeros(self.observation_space.shape)
