@@ -315,11 +315,58 @@ def test_cli_score_writes_one_csv_row_per_seed(tmp_path, capsys):
     (["--paths", "A,E"], "unknown path 'E'"),
     (["--seeds", "3-1"], "descending"),
     (["--seed", "1", "--seeds", "1-2"], "not allowed with argument"),
+    (["--estimators", "motor,motor"], "estimators ['motor', 'motor']: 'motor' is repeated (each is scored once)"),
+    (["--estimators", "all,ekf"], "'ekf' is repeated"),
+    (["--scenarios", "sim1,sim2,sim1"], "scenarios ['sim1', 'sim2', 'sim1']: 'sim1' is repeated"),
+    (["--paths", "A,A"], "paths ['A', 'A']: 'A' is repeated"),
+    (["--seeds", "0-2,1"], "seeds '0-2,1': 1 is repeated"),
 ])
 def test_cli_score_refuses_bad_options(args, match, capsys):
     assert main(["score", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err, err
+
+
+def test_score_of_a_run_refuses_repeats_and_a_truth_that_is_not_finite(tmp_path, capsys):
+    """score --run: a repeated estimator is refused as in score; a run whose true P holds NaN gives one
+    line naming the sample, not a table of "nan / nan" and exit 0; nor does a non-finite measurement."""
+    sc = flexarm.scenario("sim1", "A")
+    ds = flexarm.simulate(sc)
+    with pytest.raises(EstimatorError, match="'motor' is repeated"):
+        estimators.score_dataset(["motor", "motor"], ds, sc)
+    bad = ds.copy(deep=True)
+    bad["P"][12, 1] = np.nan
+    with pytest.raises(EstimatorError, match=r"^the run's true tcp position P is not finite at sample 12 \(t = 0.0120 s\)"):
+        estimators.score_dataset(["motor"], bad, sc)
+    bad = ds.copy(deep=True)
+    bad["acc_meas"][40, 0] = np.inf
+    with pytest.raises(EstimatorError, match=r"dataset's acc_meas is not finite at sample 40"):
+        estimators.score_dataset(["motor"], bad, sc)
+    run = tmp_path / "nan.nc"
+    bad = ds.copy(deep=True)
+    bad["P"][3, 0] = np.nan
+    flexarm.io.write_dataset(bad, run)
+    capsys.readouterr()
+    assert main(["score", "--run", str(run), "--estimators", "motor"]) == 2
+    out, err = capsys.readouterr()
+    assert "nan" not in out and err == ("flexarm score: error: the run's true tcp position P is not finite at "
+                                        "sample 3 (t = 0.0030 s): there is no truth to score against\n")
+
+
+def test_estimates_are_real_numbers_not_coerced(sim1_a):
+    """Booleans, strings of digits, objects whose __array__ raises: refused with one line (siblings of the torque check)."""
+    _, _, inp = sim1_a
+
+    class BadArray:
+        def __array__(self, dtype=None, copy=None):
+            raise RuntimeError("no\narray")
+
+    for value, match in ((np.ones((inp.n, 2), dtype=bool), r"not numeric \(dtype bool\)"),
+                         ([["1", "2"]] * inp.n, r"not numeric \(dtype <U1\)"),
+                         (BadArray(), r"not numeric \(BadArray; RuntimeError: no \| array\)")):
+        with pytest.raises(EstimatorError, match=match) as info:
+            run_estimator(lambda i, v=value: Estimate(P=v), inp, "odd")
+        assert "\n" not in str(info.value)
 
 
 def test_score_help_lists_every_built_in(capsys):

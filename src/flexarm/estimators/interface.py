@@ -10,7 +10,7 @@ import numpy as np
 
 from ..accelerometer import Mounting
 from ..effects import MeasurementNoise
-from ..errors import EstimatorError
+from ..errors import EstimatorError, describe
 from ..parameters import ControllerParameters, RobotParameters
 
 __all__ = ["EstimatorInput", "Estimate", "Estimator", "estimator_input", "check_estimate"]
@@ -132,7 +132,12 @@ def estimator_input(ds, sc) -> EstimatorInput:  # noqa: ANN001 (xarray.Dataset, 
         raise EstimatorError(f"dataset has {ds.sizes.get('t')} samples, the scenario {n}")
 
     def signal(name: str) -> np.ndarray:
-        return _frozen(ds[name].transpose("t", ...).values, (n, 2))
+        values = ds[name].transpose("t", ...).values
+        bad = ~np.isfinite(values).reshape(values.shape[0], -1).all(axis=1)
+        if bad.any():  # a damaged or edited run: no estimator can say what it would have seen
+            k = int(np.argmax(bad))
+            raise EstimatorError(f"dataset's {name} is not finite at sample {k} (t = {k * sc.ts:.4f} s)")
+        return _frozen(values, (n, 2))
 
     return EstimatorInput(
         t=_frozen(ds["t"].values, (n,)),
@@ -195,15 +200,15 @@ def check_estimate(est: object, n: int, name: str = "estimator") -> Estimate:
 def _real_array(value: object, what: str) -> np.ndarray:
     """``value`` as a float array; a complex or non-numeric one is an :class:`EstimatorError`."""
     try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        raise EstimatorError(f"{what} is not numeric ({type(value).__name__})") from None
+        arr = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
+    except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
+        raise EstimatorError(f"{what} is not numeric ({type(value).__name__}; {describe(exc)})") from None
     if np.iscomplexobj(arr):
         raise EstimatorError(f"{what} is complex (dtype {arr.dtype}): an estimate must be real")
-    try:
-        return np.asarray(arr, dtype=float)
-    except (TypeError, ValueError):
-        raise EstimatorError(f"{what} is not numeric (dtype {arr.dtype})") from None
+    if arr.dtype.kind not in "iuf":  # booleans, strings, objects: refused, never coerced
+        raise EstimatorError(f"{what} is not numeric (dtype {arr.dtype})")
+    with np.errstate(over="ignore"):  # a float128 beyond float64's range: inf, refused as not finite
+        return arr.astype(float)
 
 
 def _check_covariance(cov: np.ndarray, what: str) -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import EstimatorError
+from ..errors import EstimatorError, shown
 from .interface import Estimate, Estimator, estimator_input
 from .registry import ESTIMATORS, resolve, run_estimator
 
@@ -56,10 +56,19 @@ def _items(value: object, what: str) -> list:
     try:
         items = list(value)  # type: ignore[call-overload]
     except TypeError:
-        raise EstimatorError(f"{what} = {value!r}: must be a name or a list of names") from None
+        raise EstimatorError(f"{what} = {shown(value)}: must be a name or a list of names") from None
     if not items:
         raise EstimatorError(f"nothing to score: no {what} given")
     return items
+
+
+def _once(items: Sequence[object], what: str, given: object) -> None:
+    """Refuse a repeated item: a statistic "over 2 seeds" of one seed, a row written twice."""
+    seen: set[object] = set()
+    for item in items:
+        if item in seen:
+            raise EstimatorError(f"{what} {shown(given)}: {shown(item)} is repeated (each is scored once)")
+        seen.add(item)
 
 
 def parse_seeds(spec: int | str | Iterable[int]) -> list[int]:
@@ -75,19 +84,18 @@ def parse_seeds(spec: int | str | Iterable[int]) -> list[int]:
         for part in spec.split(","):
             m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
             if m is None:
-                raise EstimatorError(f"seeds {spec!r}: expected N, N-M or a comma-separated list of them")
+                raise EstimatorError(f"seeds {shown(spec)}: expected N, N-M or a comma-separated list of them")
             lo, hi = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
             if hi < lo:
-                raise EstimatorError(f"seeds {spec!r}: range {lo}-{hi} is descending")
+                raise EstimatorError(f"seeds {shown(spec)}: range {lo}-{hi} is descending")
             seeds.extend(range(lo, hi + 1))
     else:
         seeds = _items(spec, "seeds") if not isinstance(spec, int) else [spec]
     for s in seeds:
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise EstimatorError(f"seed {s!r}: must be an integer >= 0")
+            raise EstimatorError(f"seed {shown(s)}: must be an integer >= 0")
     seeds = [int(s) for s in seeds]
-    if len(set(seeds)) != len(seeds):
-        raise EstimatorError(f"seeds {spec!r}: a seed is repeated")
+    _once(seeds, "seeds", spec)
     return seeds
 
 
@@ -143,18 +151,25 @@ def score(
     if seed is not None and seeds is not None:
         raise EstimatorError("give seed= or seeds=, not both")
     seed_list = parse_seeds(seeds if seeds is not None else (0 if seed is None else seed))
-    names = _items(estimators, "estimators")
-    if "all" in names:
-        names = [n for e in names for n in (ESTIMATORS if e == "all" else [e])]
+    names = _estimators(estimators)
     scenarios, paths = _items(scenarios, "scenarios"), _items(paths, "paths")
-    for e in names:
-        resolve(e)
+    _once(scenarios, "scenarios", scenarios)
+    _once(paths, "paths", paths)
     records = [(s, p, k) for s in scenarios for p in paths for k in seed_list]
     for s, p, k in records:
         make_scenario(s, p, seed=k)
     done = dict(map_runs(partial(_score_record, tuple(names)), list(enumerate(records)),
                          scheduler=scheduler, workers=workers, error=EstimatorError))
     return [row for i in range(len(records)) for row in done[i]]
+
+
+def _estimators(estimators: object) -> list:
+    """The estimators to run ("all" expanded), each resolvable and named once."""
+    names = _items(estimators, "estimators")
+    if "all" in names:
+        names = [n for e in names for n in (ESTIMATORS if e == "all" else [e])]
+    _once([resolve(e)[0] for e in names], "estimators", estimators)
+    return names
 
 
 def tcp_scores(est: Estimate, P_true: np.ndarray) -> dict[str, float | None]:
@@ -211,10 +226,16 @@ def score_dataset(estimators: str | Estimator | Iterable[str | Estimator], ds, s
         from ..scenariofile import scenario_from_dataset
 
         sc = scenario_from_dataset(ds)
+    names = _estimators(estimators)
     inp = estimator_input(ds, sc)
     P_true = ds["P"].transpose("t", "axis").values
+    bad = ~np.isfinite(P_true).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise EstimatorError(f"the run's true tcp position P is not finite at sample {k} (t = {k * sc.ts:.4f} s): "
+                             "there is no truth to score against")
     rows = []
-    for name, f in (resolve(e) for e in _items(estimators, "estimators")):
+    for name, f in (resolve(e) for e in names):
         est = run_estimator(f, inp, name)
         rows.append({"estimator": name, "scenario": sc.name, "path": sc.path.name, "seed": sc.seed,
                      **tcp_scores(est, P_true)})
