@@ -418,6 +418,29 @@ def test_wrong_types_rejected(field, value):
         RobotParameters.nominal().replace(**{field: value})
 
 
+def test_a_refused_value_is_echoed_abbreviated():
+    """A million masses: a message of a few dozen characters, not 5 MB (errors.shown)."""
+    with pytest.raises(ParameterError) as info:
+        RobotParameters.nominal().replace(m=[70.0] * 1_000_000)
+    assert str(info.value) == "RobotParameters.m = [70.0, 70.0, 70.0, 70.0, ...]: must be a pair [joint 1, joint 2] of numbers"
+    with pytest.raises(ParameterError, match=r"^RobotParameters.m\[joint 1\] = 'xxxxx.*\.\.\..*x': must be a number$") as info:
+        RobotParameters.nominal().replace(m=("x" * 100_000, 1.0))
+    assert len(str(info.value)) < 250
+
+
+def test_toml_nested_too_deep_is_one_line(tmp_path):
+    """Thousands deep: the parser's RecursionError becomes one line; a bit deeper than any flexarm file: refused too."""
+    from flexarm.parameters import MAX_TOML_DEPTH
+
+    for depth in (5000, MAX_TOML_DEPTH):  # the array's levels, under the document and [robot]
+        path = _write(tmp_path, "[robot]\nm = " + "[" * depth + "]" * depth + "\n")
+        with pytest.raises(InputFileError, match=f"^{path}: tables or arrays nested more than MAX_TOML_DEPTH = 16 deep"):
+            load_parameters(path)
+    path = _write(tmp_path, "[robot]\nm = " + "[" * (MAX_TOML_DEPTH - 2) + "]" * (MAX_TOML_DEPTH - 2) + "\n")
+    with pytest.raises(ParameterError, match="must be a pair"):  # as deep as accepted: read, then refused as a value
+        load_parameters(path)
+
+
 def test_replace_unknown_field_rejected():
     with pytest.raises(ParameterError, match="mass"):
         RobotParameters.nominal().replace(mass=(1.0, 2.0))

@@ -342,6 +342,9 @@ def test_compiled_inverse_kinematics_stops_at_the_first_point_refused():
         (lambda: cartesian_path([(1.3,), (1.4, 0.9)], [0.5]), "pair of numbers"),
         (lambda: joint_path([(0.0, 0.0), ("a", 0.1)], [0.5]), "pair of numbers"),
         (lambda: joint_path([(0.0, 0.0), (0.1, 0.1)], [float("inf")]), "duration of segment 1"),
+        (lambda: cartesian_path([(1.3, 0.8), (1.4, 0.9)], [1e-300]), "1e-300 s; must be finite and at least MIN_DURATION"),
+        (lambda: joint_path([(0.0, 0.0), (0.1, 0.1)], [0.5 * paths.MIN_DURATION]), "at least MIN_DURATION = 1e-05 s"),
+        (lambda: cartesian_path([(1.3, 0.8), (1.4, 0.9)], [10**400]), "durations must be a list of numbers"),
     ],
 )
 def test_constructor_errors(make, match):

@@ -207,6 +207,14 @@ def test_a_partial_file_starts_from_its_named_scenario():
         ('name = "sim1"\npath = 3\n', InputFileError, ["path = 3"]),
         ('name = "sim1"\n[path]\nkind = "cartesian"\npoints = [[1.3, 0.8]]\ndurations = []\n', PathError, ["at least two points"]),
         ('name = "sim1"\npath = "A"\n[noise\n', InputFileError, ["not valid TOML", "line 3"]),
+        ('name = "sim1"\n[path]\nkind = "cartesian"\npoints = [[1.3, 0.8], [1.4, 0.9]]\ndurations = [1e-300]\n', PathError,
+         ["duration of segment 1 is 1e-300 s; must be finite and at least MIN_DURATION = 1e-05 s"]),
+        ('name = "sim1"\npath = "A"\n[robot]\nm = ' + "[" * 4000 + "]" * 4000 + "\n", InputFileError,
+         ["nested more than MAX_TOML_DEPTH = 16 deep"]),  # the parser's RecursionError
+        ('name = "sim1"\npath = "A"\n[robot]\nm = ' + "[" * 17 + "]" * 17 + "\n", InputFileError,
+         ["nested more than MAX_TOML_DEPTH = 16 deep"]),  # parsed, still refused
+        ('name = "sim1"\npath = "A"\n[robot]\nm = [' + "70.0, " * 100_000 + "1.0]\n", InputFileError,
+         ["[robot] m = [70.0, 70.0, 70.0, 70.0, ...]: must be a pair"]),  # not 600 kB echoed
     ],
 )
 def test_errors_name_file_table_and_key(tmp_path, text, error, words):
@@ -215,7 +223,7 @@ def test_errors_name_file_table_and_key(tmp_path, text, error, words):
     with pytest.raises(error) as exc:
         scenario_from_toml(f)
     msg = str(exc.value)
-    assert isinstance(exc.value, FlexarmError) and "\n" not in msg
+    assert isinstance(exc.value, FlexarmError) and "\n" not in msg and len(msg) < 400
     assert msg.startswith(f"{f}: "), msg
     for w in words:
         assert w in msg, (w, msg)

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import kinematics
-from .errors import ParameterError
+from .errors import ParameterError, shown
 from .parameters import RobotParameters
 
 __all__ = ["Mounting", "rotation", "specific_force"]
@@ -42,12 +42,12 @@ class Mounting:
             if len(self.r) != 2:
                 raise TypeError
         except (TypeError, ValueError, IndexError):
-            raise ParameterError(f"Mounting.r = {self.r!r}: must be a pair (rx, rz) in m") from None
+            raise ParameterError(f"Mounting.r = {shown(self.r)}: must be a pair (rx, rz) in m") from None
         object.__setattr__(self, "r", r)
         object.__setattr__(self, "dphi", float(self.dphi))
         for name, v in (("r[x]", r[0]), ("r[z]", r[1]), ("dphi", self.dphi)):
             if not math.isfinite(v):
-                raise ParameterError(f"Mounting.{name} = {v!r}: must be finite")
+                raise ParameterError(f"Mounting.{name} = {shown(v)}: must be finite")
 
 
 def rotation(phi: ArrayLike) -> np.ndarray:
@@ -112,7 +112,7 @@ def _as_mounting(mounting: Mounting | tuple | dict | None) -> Mounting | None:
         r, dphi = mounting
     except (TypeError, ValueError):
         raise ParameterError(
-            f"mounting = {mounting!r}: must be a Mounting, a pair (r, dphi) or a dict with keys r, dphi"
+            f"mounting = {shown(mounting)}: must be a Mounting, a pair (r, dphi) or a dict with keys r, dphi"
         ) from None
     return Mounting(r=r, dphi=dphi)
 

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import kinematics
-from .errors import ParameterError
+from .errors import ParameterError, shown
 from .parameters import RobotParameters
 
 __all__ = [
@@ -196,7 +196,7 @@ def _select_joint(values: tuple[np.ndarray, ...], joint: int | None) -> tuple[np
     if joint is None:
         return values
     if joint not in (1, 2):
-        raise ParameterError(f"joint = {joint!r}: must be 1 or 2")
+        raise ParameterError(f"joint = {shown(joint)}: must be 1 or 2")
     return tuple(v[joint - 1] for v in values)
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import ParameterError
+from .errors import ParameterError, shown
 from .parameters import RobotParameters
 
 __all__ = [
@@ -37,19 +37,19 @@ def _validate(obj: object, nonneg: tuple[str, ...] = ()) -> None:
         try:
             coerced = tuple(float(x) for x in v) if isinstance(v, (tuple, list)) else float(v)
         except (TypeError, ValueError):
-            raise ParameterError(f"{where}.{f.name} = {v!r}: must be a number") from None
+            raise ParameterError(f"{where}.{f.name} = {shown(v)}: must be a number") from None
         if isinstance(f.default, tuple) and (
             not isinstance(coerced, tuple) or len(coerced) != len(f.default)
         ):
             raise ParameterError(
-                f"{where}.{f.name} = {v!r}: must be {len(f.default)} numbers"
+                f"{where}.{f.name} = {shown(v)}: must be {len(f.default)} numbers"
             )
         object.__setattr__(obj, f.name, coerced)
         for x in coerced if isinstance(coerced, tuple) else (coerced,):
             if not math.isfinite(x):
-                raise ParameterError(f"{where}.{f.name} = {v!r}: must be finite")
+                raise ParameterError(f"{where}.{f.name} = {shown(v)}: must be finite")
             if f.name in nonneg and x < 0:
-                raise ParameterError(f"{where}.{f.name} = {v!r}: must be >= 0")
+                raise ParameterError(f"{where}.{f.name} = {shown(v)}: must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -300,7 +300,7 @@ class ModelError:
     def __post_init__(self) -> None:
         for name in MODEL_ERROR_FIELDS:
             v = getattr(self, name)
-            label = f"ModelError.{name} = {v!r}"
+            label = f"ModelError.{name} = {shown(v)}"
             pair = isinstance(v, (tuple, list, np.ndarray))
             items = tuple(v) if pair else (v,)
             if (pair and len(items) != 2) or not all(_is_number(x) for x in items):

@@ -106,7 +106,7 @@ _SHOWN = reprlib.Repr()
 _SHOWN.maxlevel = 3
 _SHOWN.maxtuple = _SHOWN.maxlist = _SHOWN.maxarray = _SHOWN.maxdict = _SHOWN.maxset = 4
 _SHOWN.maxfrozenset = _SHOWN.maxdeque = 4
-_SHOWN.maxstring, _SHOWN.maxlong, _SHOWN.maxother = 60, 40, 60
+_SHOWN.maxstring, _SHOWN.maxlong, _SHOWN.maxother = 160, 40, 160
 
 #: The longest text of someone else's exception that a message quotes [characters].
 _MESSAGE_CHARS = 300

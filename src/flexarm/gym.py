@@ -100,9 +100,9 @@ class TrackingEnv(gymnasium.Env):
     def __init__(self, scenario: str = "sim1", path: Any = "A", *, max_torque: float = 1.0,
                  render_mode: str | None = None, **overrides: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode = {render_mode!r}: accepted: None, 'rgb_array'")
+            raise ValueError(f"render_mode = {shown(render_mode)}: accepted: None, 'rgb_array'")
         if not (isinstance(max_torque, (int, float)) and math.isfinite(max_torque) and max_torque > 0):
-            raise ValueError(f"max_torque = {max_torque!r}: must be a finite number > 0 (N m)")
+            raise ValueError(f"max_torque = {shown(max_torque)}: must be a finite number > 0 (N m)")
         self._make = lambda seed: make_scenario(scenario, path, seed=seed, **overrides)
         self.render_mode = render_mode
         self.max_torque = float(max_torque)

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import ParameterError, WorkspaceError
+from .errors import ParameterError, WorkspaceError, shown
 from .parameters import RobotParameters
 
 __all__ = ["forward", "jacobian", "jdot_qadot", "inverse", "reach"]
@@ -123,7 +123,7 @@ def inverse(
         the first such point and its index).
     """
     if elbow not in ("up", "down"):
-        raise ParameterError(f"elbow = {elbow!r}: must be 'up' or 'down'")
+        raise ParameterError(f"elbow = {shown(elbow)}: must be 'up' or 'down'")
     P = np.asarray(P, dtype=float)
     if P.shape[-1:] != (2,):
         raise ParameterError(f"P must have shape (..., 2), got {P.shape}")

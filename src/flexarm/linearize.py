@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike
 from . import dynamics, kinematics
 from .accelerometer import rotation
 from .dynamics import FULL, ModelComplexity
-from .errors import ParameterError
+from .errors import ParameterError, shown
 from .parameters import RobotParameters
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -72,11 +72,11 @@ def _pose(params: RobotParameters, P: ArrayLike | None, qa: ArrayLike | None) ->
     if qa is None:
         P = np.asarray(DEFAULT_POSE if P is None else P, dtype=float)
         if P.shape != (2,) or not np.all(np.isfinite(P)):
-            raise ParameterError(f"P = {P.tolist()!r}: must be a finite pair (x, z) in m")
+            raise ParameterError(f"P = {shown(P.tolist())}: must be a finite pair (x, z) in m")
         return kinematics.inverse(P, params, elbow="up")  # WorkspaceError if out of reach
     qa = np.asarray(qa, dtype=float)
     if qa.shape != (2,) or not np.all(np.isfinite(qa)):
-        raise ParameterError(f"qa = {qa.tolist()!r}: must be a finite pair (qa1, qa2) in rad")
+        raise ParameterError(f"qa = {shown(qa.tolist())}: must be a finite pair (qa1, qa2) in rad")
     return qa
 
 
@@ -222,7 +222,7 @@ def linearize(
     """
     if friction not in FRICTION_MODES:
         raise ParameterError(
-            f"friction = {friction!r}: accepted: {', '.join(map(repr, FRICTION_MODES))}"
+            f"friction = {shown(friction)}: accepted: {', '.join(map(repr, FRICTION_MODES))}"
         )
     x0, _, _ = equilibrium(params, P=P, qa=qa, complexity=complexity)
     A, B, C, D = _matrices(complexity.apply(params), x0[:4], friction)

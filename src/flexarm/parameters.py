@@ -25,9 +25,9 @@ from typing import Any, Callable, ClassVar, Self
 
 import numpy as np
 
-from .errors import InputFileError, ParameterError
+from .errors import InputFileError, ParameterError, shown
 
-__all__ = ["RobotParameters", "ControllerParameters", "load_parameters"]
+__all__ = ["RobotParameters", "ControllerParameters", "load_parameters", "MAX_TOML_DEPTH"]
 
 Pair = tuple[float, float]
 
@@ -72,9 +72,9 @@ class _ParameterSet:
             for i, v in enumerate(values):
                 label = f"{where}.{f.name}" + (f"[joint {i + 1}]" if per_joint else "")
                 if not math.isfinite(v):
-                    raise ParameterError(f"{label} = {v!r}: must be finite")
+                    raise ParameterError(f"{label} = {shown(v)}: must be finite")
                 if not predicate(v):
-                    raise ParameterError(f"{label} = {v!r}: must be {text}")
+                    raise ParameterError(f"{label} = {shown(v)}: must be {text}")
         self._check_relations()
 
     def _check_relations(self) -> None:
@@ -152,14 +152,14 @@ class _ParameterSet:
 def _coerce(where: str, name: str, value: Any, per_joint: bool) -> float | Pair:
     def number(v: Any, label: str) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ParameterError(f"{label} = {v!r}: must be a number")
+            raise ParameterError(f"{label} = {shown(v)}: must be a number")
         return float(v)
 
     if not per_joint:
         return number(value, f"{where}.{name}")
     if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
         raise ParameterError(
-            f"{where}.{name} = {value!r}: must be a pair [joint 1, joint 2] of numbers"
+            f"{where}.{name} = {shown(value)}: must be a pair [joint 1, joint 2] of numbers"
         )
     return (number(value[0], f"{where}.{name}[joint 1]"), number(value[1], f"{where}.{name}[joint 2]"))
 
@@ -235,12 +235,33 @@ def read_text_file(path: str | Path, what: str) -> str:
         raise InputFileError(f"{str(path)!r}: {what} name cannot contain a null character") from None
 
 
+#: Deepest nesting of tables and arrays accepted in a TOML input file, the document counted.
+#: flexarm's files nest 4 deep at most (a scenario file's [path] table, its list of points, each
+#: a pair); Python's TOML parser recurses per level, and a file nested thousands deep made it
+#: fail with a RecursionError.
+MAX_TOML_DEPTH = 16
+
+
 def parse_toml(text: str, where: str) -> dict[str, Any]:
-    """TOML text as a dict, or an :class:`InputFileError` starting with ``where`` (with line and column)."""
+    """TOML text as a dict, or an :class:`InputFileError` starting with ``where`` (with line and column).
+
+    Nested more than :data:`MAX_TOML_DEPTH` deep (tables and arrays) is refused too.
+    """
+    too_deep = InputFileError(f"{where}: tables or arrays nested more than MAX_TOML_DEPTH = {MAX_TOML_DEPTH} "
+                              "deep; a flexarm file nests 4 deep at most")
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:  # thousands deep: the parser's own recursion
+        raise too_deep from None
+    level, depth = [data], 1
+    while level:  # breadth first, without recursion
+        if depth > MAX_TOML_DEPTH:
+            raise too_deep
+        level = [v for c in level for v in (c.values() if isinstance(c, dict) else c) if isinstance(v, (dict, list))]
+        depth += 1
+    return data
 
 
 def _read_toml(text: str, where: str) -> dict[str, Any]:

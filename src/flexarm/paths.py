@@ -29,8 +29,8 @@ from numpy.polynomial import Polynomial
 
 from . import _kernel, kinematics
 from ._jet import Jet
-from .errors import InputFileError, PathError
-from .parameters import RobotParameters
+from .errors import InputFileError, PathError, shown
+from .parameters import TS_RANGE, RobotParameters
 
 __all__ = [
     "Path",
@@ -65,6 +65,11 @@ HOLD_BEFORE, HOLD_AFTER = 0.2, 0.5
 #: arrays take about 1.3 GB; a longer path is almost surely a unit mistake in a file.
 MAX_SAMPLES = 2_000_000
 
+#: Shortest segment of a path [s]: the shortest sample period accepted (parameters.TS_RANGE). A
+#: shorter segment has no sample inside it, and the powers of its duration in the time law
+#: underflow (1e-300 s gave a ZeroDivisionError).
+MIN_DURATION = TS_RANGE[0]
+
 #: Smallest |det J| / (l1 l2) accepted on a tcp path: closer to a stretched or folded arm the
 #: inverse kinematics and its derivatives blow up.
 _MIN_MANIPULABILITY = 1e-3
@@ -93,7 +98,7 @@ class PathLimits:
         for name in ("max_speed", "max_acceleration", "waypoint_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise PathError(f"PathLimits.{name} = {v!r}: must be a finite number > 0")
+                raise PathError(f"PathLimits.{name} = {shown(v)}: must be a finite number > 0")
 
 
 def time_law(tau: np.ndarray, duration: float) -> np.ndarray:
@@ -516,24 +521,25 @@ def _points(points: Sequence[Sequence[float]], what: str) -> list[tuple[float, f
         if any(len(p) != 2 for p in points):
             raise ValueError
     except (TypeError, ValueError, IndexError):
-        raise PathError(f"{what}: each point must be a pair of numbers, got {points!r}") from None
+        raise PathError(f"{what}: each point must be a pair of numbers, got {shown(points)}") from None
     if len(pts) < 2:
         raise PathError(f"{what}: at least two points are needed, got {len(pts)}")
     if not all(math.isfinite(v) for p in pts for v in p):
-        raise PathError(f"{what}: points must be finite, got {pts!r}")
+        raise PathError(f"{what}: points must be finite, got {shown(pts)}")
     return pts
 
 
 def _durations(durations: Sequence[float], n: int, what: str) -> list[float]:
     try:
         ds = [float(d) for d in durations]
-    except (TypeError, ValueError):
-        raise PathError(f"{what}: durations must be a list of numbers [s], got {durations!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise PathError(f"{what}: durations must be a list of numbers [s], got {shown(durations)}") from None
     if len(ds) != n:
         raise PathError(f"{what}: {n} segment durations needed, got {len(ds)}")
     for i, d in enumerate(ds):
-        if not (math.isfinite(d) and d > 0):
-            raise PathError(f"{what}: duration of segment {i + 1} is {d!r} s; must be > 0")
+        if not (math.isfinite(d) and d >= MIN_DURATION):
+            raise PathError(f"{what}: duration of segment {i + 1} is {d!r} s; must be finite and at least "
+                            f"MIN_DURATION = {MIN_DURATION:g} s (the shortest sample period)")
     return ds
 
 
@@ -555,9 +561,9 @@ def _hold(hold: tuple[float, float], what: str) -> tuple[float, float]:
         if len(hold) != 2:
             raise ValueError
     except (TypeError, ValueError, IndexError):
-        raise PathError(f"{what}: hold must be a pair (before, after) of times >= 0 s, got {hold!r}") from None
+        raise PathError(f"{what}: hold must be a pair (before, after) of times >= 0 s, got {shown(hold)}") from None
     if not all(math.isfinite(v) and v >= 0 for v in h):
-        raise PathError(f"{what}: hold times must be >= 0 s, got {hold!r}")
+        raise PathError(f"{what}: hold times must be >= 0 s, got {shown(hold)}")
     return h
 
 
@@ -599,7 +605,7 @@ def cartesian_path(
 
 def _elbow(elbow: object, what: str) -> Literal["up", "down"]:
     if elbow not in ("up", "down"):
-        raise PathError(f"{what}: elbow = {elbow!r}: must be 'up' or 'down'")
+        raise PathError(f"{what}: elbow = {shown(elbow)}: must be 'up' or 'down'")
     return elbow  # type: ignore[return-value]
 
 
@@ -652,7 +658,7 @@ def predefined(name: str) -> Path:
         return dataclasses.replace(_PREDEFINED[name.upper()](), spec=name.upper())
     except (KeyError, AttributeError):
         raise PathError(
-            f"unknown path {name!r}; accepted: {', '.join(PREDEFINED)} or a CSV file t,x,z"
+            f"unknown path {shown(name)}; accepted: {', '.join(PREDEFINED)} or a CSV file t,x,z"
         ) from None
 
 
@@ -687,7 +693,7 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
     rows = [(i + 1, r) for i, r in enumerate(rows) if r and any(c.strip() for c in r)]
     if not rows or [c.strip().lower() for c in rows[0][1]] != ["t", "x", "z"]:
         got = ",".join(rows[0][1]) if rows else "an empty file"
-        raise InputFileError(f"{what}, line 1: header must be 't,x,z', got {got!r}")
+        raise InputFileError(f"{what}, line 1: header must be 't,x,z', got {shown(got)}")
     data = []
     for line, row in rows[1:]:
         if len(row) != 3:
@@ -697,7 +703,7 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
         except ValueError:
             raise InputFileError(f"{what}, line {line}: not a number in {','.join(row)!r}") from None
         if not all(math.isfinite(v) for v in values):
-            raise InputFileError(f"{what}, line {line}: values must be finite, got {row!r}")
+            raise InputFileError(f"{what}, line {line}: values must be finite, got {shown(row)}")
         data.append((line, *values))
     if len(data) < 2:
         raise PathError(f"{what}: at least two points are needed, got {len(data)}")
@@ -764,23 +770,23 @@ def get_path(spec: str | dict[str, Any] | Path, *, base_dir: str | FilePath | No
     if isinstance(spec, dict):
         kind = spec.get("kind")
         if kind not in _KINDS:
-            raise PathError(f"path {spec!r}: 'kind' must be one of {', '.join(_KINDS)}")
+            raise PathError(f"path {shown(spec)}: 'kind' must be one of {', '.join(_KINDS)}")
         args = {k: v for k, v in spec.items() if k != "kind"}
         params = inspect.signature(_KINDS[kind]).parameters
         unknown = sorted(set(args) - set(params))
         missing = [k for k, p in params.items() if p.default is p.empty and k not in args]
         if unknown or missing:
             problem = f"unknown key(s) {', '.join(unknown)}" if unknown else f"missing {', '.join(missing)}"
-            raise PathError(f"path of kind {kind!r}: {problem}; keys: kind, {', '.join(params)}")
+            raise PathError(f"path of kind {shown(kind)}: {problem}; keys: kind, {', '.join(params)}")
         if kind == "csv":
             if not isinstance(args["file"], str):
-                raise PathError(f"path of kind 'csv': file = {args['file']!r}: must be a file name")
+                raise PathError(f"path of kind 'csv': file = {shown(args['file'])}: must be a file name")
             args["file"] = file(args["file"])
         return _KINDS[kind](**args)
     if not isinstance(spec, str):
-        raise PathError(f"path {spec!r}: must be one of {', '.join(PREDEFINED)} or a CSV file")
+        raise PathError(f"path {shown(spec)}: must be one of {', '.join(PREDEFINED)} or a CSV file")
     if spec.upper() in _PREDEFINED:
         return predefined(spec)
     if spec.lower().endswith(".csv"):
         return csv_path(file(spec))
-    raise PathError(f"unknown path {spec!r}; accepted: {', '.join(PREDEFINED)} or a CSV file t,x,z")
+    raise PathError(f"unknown path {shown(spec)}; accepted: {', '.join(PREDEFINED)} or a CSV file t,x,z")

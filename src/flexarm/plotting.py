@@ -36,7 +36,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from . import kinematics, paths
-from .errors import InputFileError, ParameterError
+from .errors import InputFileError, ParameterError, shown
 from .io import atomic_path
 from .metrics import MM_PER_M, summary, tcp_error
 from .parameters import RobotParameters
@@ -492,10 +492,10 @@ def arm_animation(ds: xr.Dataset, *, out: str | os.PathLike, exaggerate: float =
     """
     animation_format(out)
     if not (isinstance(exaggerate, (int, float)) and math.isfinite(exaggerate) and exaggerate >= 0):
-        raise ParameterError(f"exaggerate = {exaggerate!r}: must be a finite number >= 0")
+        raise ParameterError(f"exaggerate = {shown(exaggerate)}: must be a finite number >= 0")
     for name, v in (("fps", fps), ("stride", stride)):
         if v is not None and not (isinstance(v, (int, np.integer)) and v > 0):
-            raise ParameterError(f"{name} = {v!r}: must be an integer > 0")
+            raise ParameterError(f"{name} = {shown(v)}: must be an integer > 0")
     _require(ds, _ARM_SIGNALS, "arm_animation")
     pose = arm_pose(ds, exaggerate=exaggerate)
     ts = float(ds.attrs.get("ts", pose.t[1] - pose.t[0] if pose.t.size > 1 else 1e-3))

@@ -35,7 +35,7 @@ from pathlib import Path as FilePath
 from typing import Any
 
 from . import __version__
-from .errors import FlexarmError, InputFileError
+from .errors import FlexarmError, InputFileError, shown
 from .parameters import parse_toml, read_text_file
 from .paths import get_path, path_spec
 from .scenarios import _FIELD_TYPES, _OPTIONAL, REGISTRY, Scenario, _apply_overrides, _lookup
@@ -288,7 +288,7 @@ def _start(data: dict[str, Any], where: str, base_dir: Any, path: Any, hints: di
                                  "file or a [path] table) or when loading it (path=..., --path)")
         path = data["path"]
         if not isinstance(path, (str, dict)):
-            raise InputFileError(f"{where}: path = {path!r}: must be a name A-D, a CSV file or a table")
+            raise InputFileError(f"{where}: path = {shown(path)}: must be a name A-D, a CSV file or a table")
     the_path = _build(lambda: get_path(path, base_dir=base_dir), where)
     version = _convert(data["version"], hints["version"], f"{where}: version") if "version" in data else None
     if name == CUSTOM:
@@ -301,7 +301,7 @@ def _read_table(value: Any, key: str, current: Any, where: str) -> Any:
     """A settings object from its table, starting from ``current`` (or the class defaults)."""
     cls = _FIELD_TYPES[key]
     if not isinstance(value, dict):
-        raise InputFileError(f"{where}: {key} must be a table [{key}], got {value!r}")
+        raise InputFileError(f"{where}: {key} must be a table [{key}], got {shown(value)}")
     table = dict(value)
     optional = key in _OPTIONAL
     on = _convert(table.pop(ON), bool, f"{where}: [{key}] {ON}") if optional and ON in table else True
@@ -330,7 +330,7 @@ def _convert(value: Any, hint: Any, label: str) -> Any:
     """``value`` as the annotated type (lists to tuples, ints to floats), or a one-line error."""
     ok, out = _match(value, hint)
     if not ok:
-        raise InputFileError(f"{label} = {value!r}: must be {_describe(hint)}")
+        raise InputFileError(f"{label} = {shown(value)}: must be {_describe(hint)}")
     return out
 
 

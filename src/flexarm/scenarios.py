@@ -26,7 +26,7 @@ from typing import Any
 from .accelerometer import Mounting
 from .dynamics import FULL, ModelComplexity
 from .effects import DriftWalk, MeasurementNoise, ModelError, MotorChirp, ResolverRipple, TcpForce, TorqueRipple
-from .errors import ScenarioError
+from .errors import ScenarioError, shown
 from .parameters import ControllerParameters, RobotParameters
 from .paths import Path, PathLimits, get_path
 
@@ -117,26 +117,26 @@ class Scenario:
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) \
                 or not 0 <= self.seed <= MAX_SEED:
-            raise ScenarioError(f"seed = {self.seed!r}: must be an integer in [0, 2**63 - 1]")
+            raise ScenarioError(f"seed = {shown(self.seed)}: must be an integer in [0, 2**63 - 1]")
         object.__setattr__(self, "seed", int(self.seed))
         if not isinstance(self.path, Path):
-            raise ScenarioError(f"path = {self.path!r}: must be a flexarm Path")
+            raise ScenarioError(f"path = {shown(self.path)}: must be a flexarm Path")
         for name, kind in _FIELD_TYPES.items():
             value = getattr(self, name)
             if not (isinstance(value, kind) or (name in _OPTIONAL and value is None)):
                 accepted = kind.__name__ + (" or None" if name in _OPTIONAL else "")
-                raise ScenarioError(f"{name} = {value!r}: must be a {accepted}")
+                raise ScenarioError(f"{name} = {shown(value)}: must be a {accepted}")
         try:
             drift = (float(self.drift[0]), float(self.drift[1]))
             if len(self.drift) != 2 or not all(math.isfinite(v) for v in drift):
                 raise ValueError
         except (TypeError, ValueError, IndexError):
-            raise ScenarioError(f"drift = {self.drift!r}: must be a pair of finite numbers in m/s^2") from None
+            raise ScenarioError(f"drift = {shown(self.drift)}: must be a pair of finite numbers in m/s^2") from None
         object.__setattr__(self, "drift", drift)
         a = self.tcp_accuracy
         if isinstance(a, bool) or not isinstance(a, numbers.Real) or not MIN_TCP_ACCURACY <= a <= TCP_ACCURACY:
             raise ScenarioError(
-                f"tcp_accuracy = {a!r}: must be a number from {MIN_TCP_ACCURACY:g} to {TCP_ACCURACY:g} m "
+                f"tcp_accuracy = {shown(a)}: must be a number from {MIN_TCP_ACCURACY:g} to {TCP_ACCURACY:g} m "
                 f"({TCP_ACCURACY:g}, the default, is the loosest: the integrator's step is then at its stability limit)"
             )
         object.__setattr__(self, "tcp_accuracy", float(a))
@@ -218,7 +218,7 @@ def _apply_overrides(base: Scenario, overrides: dict[str, Any]) -> Scenario:
     if "ts" in overrides:
         controller = overrides.get("controller", base.controller)
         if not isinstance(controller, ControllerParameters):
-            raise ScenarioError(f"controller = {controller!r}: must be a ControllerParameters")
+            raise ScenarioError(f"controller = {shown(controller)}: must be a ControllerParameters")
         overrides["controller"] = controller.replace(ts=overrides.pop("ts"))
     return dataclasses.replace(base, **overrides)
 
@@ -304,7 +304,7 @@ def _lookup(name: str) -> ScenarioSpec:
             if spec.name == name:
                 return spec
     names = ", ".join(s.name for s in registered())
-    raise ScenarioError(f"unknown scenario {name!r}; accepted: {names} (or NAME-vN)")
+    raise ScenarioError(f"unknown scenario {shown(name)}; accepted: {names} (or NAME-vN)")
 
 
 def scenario(name: str, path: str | Path, *, seed: int = 0, **overrides: Any) -> Scenario:

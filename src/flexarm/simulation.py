@@ -19,7 +19,7 @@ import numpy as np
 from . import __version__, _kernel, dynamics
 from .controllers import Pid
 from .corrections import CORRECTION_SIGNALS, Corrections
-from .errors import ParameterError, ScenarioError, SimulationError, interruption
+from .errors import ParameterError, ScenarioError, SimulationError, interruption, shown
 from .feedforward import FeedForward, feedforward, ode_substeps
 from .parameters import RobotParameters
 from .paths import PathSample
@@ -279,7 +279,7 @@ def prepare(
     qm_ref, tau_ffw = ff.qm_ref, ff.tau_ffw
     if corrections is not None:
         if not isinstance(corrections, Corrections):
-            raise ParameterError(f"corrections = {corrections!r}: must be a flexarm.Corrections or None")
+            raise ParameterError(f"corrections = {shown(corrections)}: must be a flexarm.Corrections or None")
         corrections.check(n, f"scenario {sc.name} on path {sc.path.name}")
         qm_ref, tau_ffw = qm_ref + corrections.qm_ref, tau_ffw + corrections.tau_ffw
     if sc.drift_walk is not None:
@@ -353,14 +353,14 @@ def record(
     made from it by :func:`flexarm.dataset.to_dataset`); arguments and errors as :func:`simulate`'s.
     """
     if not isinstance(sc, Scenario):
-        raise ScenarioError(f"simulate({sc!r}): needs a Scenario, e.g. flexarm.scenario('sim1', 'A')")
+        raise ScenarioError(f"simulate({shown(sc)}): needs a Scenario, e.g. flexarm.scenario('sim1', 'A')")
     loops = {"compiled": _closed_loop_compiled, "reference": _closed_loop_reference}
     if engine not in loops:
-        raise ParameterError(f"engine = {engine!r}: must be 'compiled' or 'reference'")
+        raise ParameterError(f"engine = {shown(engine)}: must be 'compiled' or 'reference'")
     try:
         if controller is not None:
             if engine != "compiled":
-                raise ParameterError(f"engine = {engine!r} runs the built-in PID only; a controller runs on the compiled plant")
+                raise ParameterError(f"engine = {shown(engine)} runs the built-in PID only; a controller runs on the compiled plant")
             from .stepping import run_controller
 
             return run_controller(sc, controller, corrections=corrections)

@@ -24,7 +24,7 @@ import numpy as np
 from . import _kernel, kinematics, plugins, simulation
 from .controllers import ControllerContext, Observation, check_torque, resolve
 from .corrections import Corrections
-from .errors import ControllerError, ScenarioError, SimulationError
+from .errors import ControllerError, ScenarioError, SimulationError, shown
 from .scenarios import Scenario
 
 if TYPE_CHECKING:
@@ -150,7 +150,7 @@ class Simulator:
 
     def __init__(self, sc: Scenario, *, corrections: Corrections | None = None) -> None:
         if not isinstance(sc, Scenario):
-            raise ScenarioError(f"Simulator: {sc!r} is not a flexarm Scenario (build one with flexarm.scenario)")
+            raise ScenarioError(f"Simulator: {shown(sc)} is not a flexarm Scenario (build one with flexarm.scenario)")
         self._prep = simulation.prepare(sc, corrections)
         self.context = _context(self._prep)
         self._n = self.context.n

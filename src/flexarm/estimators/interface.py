@@ -10,7 +10,7 @@ import numpy as np
 
 from ..accelerometer import Mounting
 from ..effects import MeasurementNoise
-from ..errors import EstimatorError, describe
+from ..errors import EstimatorError, describe, shown
 from ..parameters import ControllerParameters, RobotParameters
 
 __all__ = ["EstimatorInput", "Estimate", "Estimator", "estimator_input", "check_estimate"]
@@ -124,7 +124,7 @@ def estimator_input(ds, sc) -> EstimatorInput:  # noqa: ANN001 (xarray.Dataset, 
     for key, want in (("scenario", sc.name), ("path", sc.path.name), ("seed", sc.seed)):
         got = ds.attrs.get(key)
         if got != want:
-            raise EstimatorError(f"dataset has {key} = {got!r} but the scenario has {want!r}")
+            raise EstimatorError(f"dataset has {key} = {shown(got)} but the scenario has {shown(want)}")
     model = sc.complexity.apply(sc.ffw_robot)  # the controller's model, as simulate builds it
     sample = sc.path.sample(model, sc.ts, limits=sc.limits)
     n = sample.t.size

@@ -30,7 +30,7 @@ import numpy as np
 from .. import dynamics, kinematics
 from .. import _kernel
 from ..effects import ResolverRipple, TorqueRipple
-from ..errors import EstimatorError, ParameterError
+from ..errors import EstimatorError, ParameterError, shown
 from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
 
@@ -110,7 +110,7 @@ class EkfNoise:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
-                raise EstimatorError(f"EkfNoise.{f.name} = {v!r}: must be a finite number >= 0")
+                raise EstimatorError(f"EkfNoise.{f.name} = {shown(v)}: must be a finite number >= 0")
         for name in ("r_qm", "r_acc", "p0_arm", "p0_rate"):
             if getattr(self, name) == 0.0:
                 raise EstimatorError(f"EkfNoise.{name} = 0: must be > 0")

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kinematics
-from ..errors import EstimatorError, ParameterError
+from ..errors import EstimatorError, ParameterError, shown
 from ..parameters import RobotParameters
 from .interface import Estimate, EstimatorInput
 from .kalman import (ARM_TORQUE_SIGMA, CALIBRATING, DRIFT_RW_SIGMA, LINK_RESIDUAL_SIGMA, EkfNoise, ekf_noise,
@@ -197,7 +197,7 @@ def _factor_names(groups: Sequence[str]) -> tuple[str, ...]:
     unknown = [g for g in groups if g not in GROUPS]
     if unknown or not groups or len(set(groups)) != len(groups):
         raise EstimatorError(
-            f"parameters = {tuple(groups)!r}: give distinct groups from {', '.join(GROUPS)}"
+            f"parameters = {shown(tuple(groups))}: give distinct groups from {', '.join(GROUPS)}"
         )
     return tuple(f"{g}_{j}" for g in groups for j in (1, 2))
 
@@ -265,7 +265,7 @@ def fit_model(inp: EstimatorInput, noise: EkfNoise | None = None, *,
         Unknown or repeated groups, or the filter diverges on the controller's own model.
     """
     if any(isinstance(stage, str) for stage in extensions):
-        raise EstimatorError(f"extensions = {tuple(extensions)!r}: give stages of groups, e.g. (('d', 'm'),)")
+        raise EstimatorError(f"extensions = {shown(tuple(extensions))}: give stages of groups, e.g. (('d', 'm'),)")
     stages = [_factor_names(tuple(stage)) for stage in extensions]
     names = _factor_names(tuple(parameters) + tuple(g for stage in extensions for g in stage))
     active = list(names[: 2 * len(tuple(parameters))])  # the factors of the current problem, in order
