@@ -117,6 +117,7 @@ def test_ilc_truth_is_labelled(tmp_path, capsys):
     (["--estimator", "oracle"], ["unknown estimator 'oracle'"]),
     (["--gain", "2"], ["gain = 2.0: must be in (0, 1]"]),
     (["--cutoff", "800"], ["Nyquist"]),
+    (["--cutoff", "1e-300"], ["LearningLaw.cutoff = 1e-300 Hz: too low for a Q filter of order 2"]),
     (["--iterations", "-1"], ["--iterations"]),
 ])
 def test_ilc_bad_input(tmp_path, capsys, extra, words):

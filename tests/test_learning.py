@@ -55,6 +55,19 @@ def test_q_filter_is_zero_phase_with_half_power_at_the_cutoff():
         LearningLaw(cutoff=600.0).q_filter(np.zeros((10, 2)), TS)
 
 
+@pytest.mark.filterwarnings("error")
+def test_q_filter_refuses_a_cutoff_too_low_to_filter():
+    """A cutoff whose filter has lost its digits (gain at 0 Hz not 1) is one line, not a LinAlgError or a
+    filter that amplifies; the range depends on the order and the sample rate."""
+    x = np.ones((500, 2))
+    for law in (LearningLaw(cutoff=1e-300), LearningLaw(cutoff=0.01, order=2), LearningLaw(cutoff=20.0, order=8)):
+        with pytest.raises(ParameterError, match=rf"^LearningLaw.cutoff = {law.cutoff:g} Hz: too low for a Q filter "
+                                                 rf"of order {law.order} at Ts = 0.001 s \(its gain at 0 Hz is .*, not 1"):
+            law.q_filter(x, TS)
+    for law in (LearningLaw(cutoff=0.1, order=2), LearningLaw(cutoff=10.0, order=4), LearningLaw(cutoff=400.0, order=8)):
+        np.testing.assert_allclose(law.q_filter(x, TS), 1.0, rtol=0, atol=1e-6)  # accepted: a constant passes
+
+
 def test_update_maps_a_tcp_error_to_the_arm_angles():
     """The tcp of qa_ref - delta seen: the update is gain * delta (Q passes a slow delta)."""
     model = flexarm.RobotParameters.nominal()

@@ -55,7 +55,7 @@ from .parameters import RobotParameters
 from .paths import PathSample
 from .scenarios import Scenario
 
-__all__ = ["ilc", "LearningLaw", "IlcResult", "corrections_for", "iteration_seed", "TRUTH", "TRUTH_LABEL", "COLUMNS"]
+__all__ = ["ilc", "LearningLaw", "Q_DC_TOLERANCE", "IlcResult", "corrections_for", "iteration_seed", "TRUTH", "TRUTH_LABEL", "COLUMNS"]
 
 #: The estimator name that learns from the simulated true tcp position (a comparison only).
 TRUTH = "truth"
@@ -65,6 +65,14 @@ TRUTH_LABEL = "truth (the simulated true tcp: a comparison, not available to a r
 COLUMNS = ("iteration", "seed", "estimator", "est_rms_mm", "est_max_mm", "true_rms_mm", "true_max_mm")
 #: Derivatives of the arm-reference correction the feed-forward needs (docs/model.md section 7).
 _ORDER = 4
+
+
+#: How far the Q filter's gain at 0 Hz may be from 1: a Butterworth filter in transfer-function
+#: form loses its digits as its cutoff falls towards 0 Hz (below about 7.6e-5 of the Nyquist
+#: frequency at order 2, 0.0093 at order 4, 0.071 at order 8; measured 2026-12-24), and at
+#: 1e-300 Hz scipy's filtfilt failed with a LinAlgError. The default law (order 2, 20 Hz at 1 ms)
+#: is off by 3e-16.
+Q_DC_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -111,10 +119,13 @@ class LearningLaw:
     def q_filter(self, x: np.ndarray, ts: float) -> np.ndarray:
         """The zero-phase Q filter along time (axis 0) of samples ``ts`` apart [s].
 
+        The cutoff must lie below the Nyquist frequency ``1 / (2 ts)`` and high enough that the
+        filter's gain at 0 Hz, ``sum(b) / sum(a)``, is 1 within :data:`Q_DC_TOLERANCE`.
+
         Raises
         ------
         ParameterError
-            The cutoff is not below the Nyquist frequency ``1 / (2 ts)``.
+            The cutoff is outside that range.
         """
         nyquist = 0.5 / ts
         if not self.cutoff < nyquist:
@@ -122,6 +133,14 @@ class LearningLaw:
         from scipy import signal  # imported here: scipy.signal takes longer to import than flexarm
 
         b, a = signal.butter(self.order, self.cutoff, fs=1.0 / ts)
+        with np.errstate(all="ignore"):  # a cutoff of 1e-300 Hz: b is zero, the gain 0 or nan
+            dc = float(np.sum(b) / np.sum(a))
+        if not abs(dc - 1.0) <= Q_DC_TOLERANCE:
+            raise ParameterError(
+                f"LearningLaw.cutoff = {self.cutoff:g} Hz: too low for a Q filter of order {self.order} at Ts = {ts:g} s "
+                f"(its gain at 0 Hz is {dc:.6g}, not 1 within {Q_DC_TOLERANCE:g}: the filter's coefficients lose their "
+                "digits); raise the cutoff or lower the order"
+            )
         return signal.filtfilt(b, a, x, axis=0)
 
     def update(self, a: np.ndarray, P_ref: np.ndarray, P_hat: np.ndarray, J: np.ndarray, ts: float) -> np.ndarray:
