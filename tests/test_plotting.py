@@ -173,6 +173,26 @@ def test_run_plot_refuses_a_dataset_that_is_not_a_run(run):
         plotting.run_plot(run.drop_vars("acc_meas"))
 
 
+def test_a_run_with_non_finite_signals_is_refused_in_one_line(run, tmp_path, capsys):
+    """``flexarm plot`` of a run whose P holds NaN: one line naming the signal and the sample, no figure (a
+    matplotlib ValueError before); the same for the animation's signals."""
+    bad = run.copy(deep=True)
+    bad["P"][25, 0] = np.nan
+    with pytest.raises(InputFileError, match=r"^run_plot: the run's P is not finite at sample 25 \(t = 0.0250 s\)"):
+        plotting.run_plot(bad)
+    f = write_dataset(bad, tmp_path / "nan.nc")
+    out = tmp_path / "nan.png"
+    capsys.readouterr()
+    assert main(["plot", str(f), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == ("flexarm plot: error: run_plot: the run's P is not finite at sample 25 "
+                                       "(t = 0.0250 s); nothing drawn\n")
+    assert not out.exists() and _no_leftovers(tmp_path)
+    bad = run.copy(deep=True)
+    bad["qm"][3, 1] = np.inf
+    with pytest.raises(InputFileError, match="arm_animation: the run's qm is not finite at sample 3"):
+        plotting.arm_animation(bad, out=tmp_path / "nan.gif")
+
+
 # -- paths_plot ----------------------------------------------------------------------------------
 
 

@@ -115,12 +115,20 @@ def animation_format(out: str | os.PathLike) -> str:
 
 
 def _require(ds: xr.Dataset, names: tuple[str, ...], what: str) -> None:
+    """The run signals ``names`` present and finite (a run that diverged has no file: a damaged one)."""
     missing = [n for n in names if n not in ds.data_vars]
     if missing:
         raise InputFileError(
             f"{what} needs the run signals {', '.join(names)}; this dataset lacks {', '.join(missing)} "
             "(is it a flexarm run?)"
         )
+    for name in names:
+        values = np.asarray(ds[name].transpose("t", ...).values)
+        bad = ~np.isfinite(values).reshape(values.shape[0], -1).all(axis=1) if values.ndim else ~np.isfinite(values)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise InputFileError(f"{what}: the run's {name} is not finite at sample {k} "
+                                 f"(t = {float(ds['t'].values[k]):.4f} s); nothing drawn")
 
 
 def robot_parameters(ds: xr.Dataset) -> RobotParameters:
