@@ -607,3 +607,22 @@ def test_other_system_errors_are_not_taken_for_a_signal(monkeypatch):
     monkeypatch.setattr(cli, "_cmd_info", broken)
     with pytest.raises(SystemError, match="a bug"):
         cli.main(["info"])
+
+
+def test_a_file_name_the_terminal_cannot_encode_is_printed_escaped(tmp_path, monkeypatch):
+    """PYTHONIOENCODING=ascii and a non-ASCII --out: the run is written and reported (the name with a
+    backslash escape), exit 0, not a UnicodeEncodeError after the file is written; errors too."""
+    import io
+
+    out, err = (io.TextIOWrapper(io.BytesIO(), encoding="ascii") for _ in range(2))
+    monkeypatch.setattr(sys, "stdout", out)
+    monkeypatch.setattr(sys, "stderr", err)
+    dest = tmp_path / "r\u00e9sultat.nc"
+    assert cli.main(["run", "--scenario", "ideal", "--path", "A", "--out", str(dest)]) == 0
+    assert cli.main(["plot", str(tmp_path / "n\u00e9ant.nc"), "--out", str(tmp_path / "x.png")]) == 2
+    assert out.errors == err.errors == "strict"  # as they were, after the command
+    out.flush()
+    err.flush()
+    printed, errors = out.buffer.getvalue().decode("ascii"), err.buffer.getvalue().decode("ascii")
+    assert dest.exists() and f"-> {tmp_path}/r\\xe9sultat.nc" in printed
+    assert errors.startswith("flexarm plot: error: ") and "n\\xe9ant.nc" in errors and len(errors.splitlines()) == 1

@@ -710,6 +710,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal N (SIGTERM, SIGHUP). Interrupted or terminated, no partial output is left behind.
     """
     argv = sys.argv[1:] if argv is None else list(argv)
+    with _printable():
+        return _main(argv)
+
+
+@contextlib.contextmanager
+def _printable() -> Iterator[None]:
+    """stdout and stderr print any text: what their encoding cannot hold (a non-ASCII file name
+    under PYTHONIOENCODING=ascii or a C locale) as backslash escapes, not a UnicodeEncodeError
+    after the work is done; their previous setting back afterwards."""
+    previous = []
+    for stream in (sys.stdout, sys.stderr):
+        errors = getattr(stream, "errors", None)
+        if callable(getattr(stream, "reconfigure", None)) and errors in ("strict", None):
+            with contextlib.suppress(Exception):  # a stream that cannot change: left as it is
+                stream.reconfigure(errors="backslashreplace")
+                previous.append((stream, errors or "strict"))
+    try:
+        yield
+    finally:
+        for stream, errors in previous:
+            with contextlib.suppress(Exception):
+                stream.reconfigure(errors=errors)
+
+
+def _main(argv: list[str]) -> int:
     parser = _parser(_command(argv))
     try:
         args = parser.parse_args(argv)
