@@ -307,6 +307,19 @@ def test_a_robot_too_stiff_to_integrate_is_refused_before_anything_runs(change, 
         assert w in text, (w, text)
 
 
+def test_an_absurd_gear_ratio_diverges_without_numpy_warnings():
+    """eta = 1e308 overflows eta^2 in the step rule: the rates say so quietly (NumPy's overflow warnings
+    came before the error), and the run ends with its one-line divergence."""
+    sc = scenario("sim1", SHORT, robot=P0.replace(eta=(1e308, 1e308)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # the reflected damping d / eta^2 vanishes: the friction's slope over the motor inertia is left
+        assert simulation.friction_rate(sc.robot) == pytest.approx(
+            max((P0.f_d[i] + P0.f_c[i] * P0.alpha[i]) / P0.jm[i] for i in range(2)), rel=1e-12)
+        with pytest.raises(SimulationError, match="diverged at t = "):
+            simulate(sc)
+
+
 def test_the_step_cap_admits_every_nominal_setting():
     """The nominal robot at the longest sample period and the tightest budget: under the cap, as documented."""
     n = simulation.substeps(TS_RANGE[1], P0, tcp_accuracy=MIN_TCP_ACCURACY)
