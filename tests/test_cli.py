@@ -626,3 +626,17 @@ def test_a_file_name_the_terminal_cannot_encode_is_printed_escaped(tmp_path, mon
     printed, errors = out.buffer.getvalue().decode("ascii"), err.buffer.getvalue().decode("ascii")
     assert dest.exists() and f"-> {tmp_path}/r\\xe9sultat.nc" in printed
     assert errors.startswith("flexarm plot: error: ") and "n\\xe9ant.nc" in errors and len(errors.splitlines()) == 1
+
+
+def test_every_error_and_warning_is_printed_on_one_line(monkeypatch, capsys):
+    """A message that quotes a multi-line one (a library's, a plugin's) still gives one line on stderr."""
+    import warnings
+
+    def info(args):
+        warnings.warn("a record\nwas damaged", flexarm.errors.FlexarmWarning, stacklevel=1)
+        raise flexarm.errors.StudyError("cannot read it (OSError: first\n  second\n)")
+
+    monkeypatch.setattr(cli, "_cmd_info", info)
+    assert cli.main(["info"]) == 2
+    assert capsys.readouterr().err == ("flexarm info: warning: a record | was damaged\n"
+                                       "flexarm info: error: cannot read it (OSError: first | second | )\n")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption
+from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption, one_line
 from .scenarios import MAX_SEED
 
 __all__ = ["main"]
@@ -653,7 +653,7 @@ def _handlers(command: str) -> Iterator[None]:
     """SIGTERM and SIGHUP handled like Ctrl-C; flexarm's warnings printed as one line each."""
     def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001, ANN202
         if issubclass(category, FlexarmWarning):
-            print(f"flexarm {command}: warning: {message}", file=sys.stderr)
+            print(f"flexarm {command}: warning: {one_line(str(message))}", file=sys.stderr)
         else:
             default(message, category, filename, lineno, file, line)
 
@@ -746,7 +746,7 @@ def _main(argv: list[str]) -> int:
     except FlexarmError as exc:
         if args.debug:
             raise
-        print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
+        print(f"flexarm {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_status
     except (KeyboardInterrupt, SystemError) as caught:
         exc = interruption(caught)
@@ -760,7 +760,7 @@ def _main(argv: list[str]) -> int:
     except (OSError, MemoryError) as exc:  # the system refused: disk full, a file removed meanwhile, ...
         if args.debug or isinstance(exc, BrokenPipeError):  # the reader went away: entry() stops quietly
             raise
-        what = "out of memory" if isinstance(exc, MemoryError) else str(exc)
+        what = "out of memory" if isinstance(exc, MemoryError) else one_line(str(exc))
         print(f"flexarm {args.command}: error: {what}", file=sys.stderr)
         return 1
 

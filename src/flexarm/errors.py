@@ -26,6 +26,7 @@ __all__ = [
     "FlexarmWarning",
     "shown",
     "describe",
+    "one_line",
 ]
 
 
@@ -138,7 +139,12 @@ def describe(exc: BaseException) -> str:
         text = "(its message cannot be shown: its __str__ raised)"
     if not isinstance(text, str):  # pragma: no cover (str() returns a str)
         text = ""
-    text = " | ".join(line.strip() for line in text.splitlines() if line.strip())
+    text = one_line(text)
     if len(text) > _MESSAGE_CHARS:
         text = text[: _MESSAGE_CHARS - 3] + "..."
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: its lines stripped and joined with " | " (a message quoting another's)."""
+    return " | ".join(line.strip() for line in text.splitlines() if line.strip())
