@@ -158,7 +158,7 @@ def test_bad_estimates_are_refused(sim1_a, user_module):
         run_estimator(lambda i: Estimate(P=i.P_ref, qa=np.zeros(4)), inp, "qa")
     with pytest.raises(EstimatorError, match="raised ZeroDivisionError"):
         run_estimator(lambda i: 1 / 0, inp, "broken")
-    with pytest.raises(EstimatorError, match="Estimate.P is not numeric"):
+    with pytest.raises(EstimatorError, match=r"Estimate.P is not real numbers: strings \[\['a', 'b'\], \['a', 'b'\], \['a', 'b'\], \['a', 'b'\], \.\.\.\]$"):
         run_estimator(lambda i: Estimate(P=[["a", "b"]] * i.n), inp, "text")
 
 
@@ -167,10 +167,10 @@ def test_a_complex_estimate_is_refused_not_cast(sim1_a):
     _, _, inp = sim1_a
     P = np.array(inp.P_ref, dtype=complex)
     P[5, 0] += 1e-3j
-    with pytest.raises(EstimatorError, match=r"'cplx': Estimate.P is complex"):
+    with pytest.raises(EstimatorError, match=r"'cplx': Estimate.P is not real numbers: complex numbers array"):
         run_estimator(lambda i: Estimate(P=P), inp, "cplx")
     cov = np.broadcast_to(np.eye(2, dtype=complex) * 1e-12, (inp.n, 2, 2))
-    with pytest.raises(EstimatorError, match="Estimate.P_cov is complex"):
+    with pytest.raises(EstimatorError, match="Estimate.P_cov is not real numbers: complex numbers"):
         run_estimator(lambda i: Estimate(P=i.P_ref, P_cov=cov), inp, "cplx")
 
 
@@ -361,9 +361,9 @@ def test_estimates_are_real_numbers_not_coerced(sim1_a):
         def __array__(self, dtype=None, copy=None):
             raise RuntimeError("no\narray")
 
-    for value, match in ((np.ones((inp.n, 2), dtype=bool), r"not numeric \(dtype bool\)"),
-                         ([["1", "2"]] * inp.n, r"not numeric \(dtype <U1\)"),
-                         (BadArray(), r"not numeric \(BadArray; RuntimeError: no \| array\)")):
+    for value, match in ((np.ones((inp.n, 2), dtype=bool), r"not real numbers: booleans array\(\[\[ True"),
+                         ([["1", "2"]] * inp.n, r"not real numbers: strings \[\['1', '2'\], "),
+                         (BadArray(), r"not real numbers: BadArray, which is not numbers \(RuntimeError: no \| array\)")):
         with pytest.raises(EstimatorError, match=match) as info:
             run_estimator(lambda i, v=value: Estimate(P=v), inp, "odd")
         assert "\n" not in str(info.value)

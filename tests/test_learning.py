@@ -156,7 +156,11 @@ def test_corrections_are_added_to_the_references():
     (dict(qm_ref=np.zeros(5)), r"shape \(5,\): must be \(n, 2\)"),
     (dict(qm_ref=np.zeros((5, 2)), tau_ffw=np.zeros((4, 2))), r"qm_ref has shape \(5, 2\) but tau_ffw \(4, 2\)"),
     (dict(tau_ffw=[[0.0, 1.0], [np.nan, 0.0]]), "tau_ffw is not finite at sample 1"),
-    (dict(qm_ref="abc"), "must be an array of numbers"),
+    (dict(qm_ref="abc"), "must be an array of real numbers, shape \\(n, 2\\); got strings 'abc'"),
+    (dict(qm_ref=[["1", "2"]]), "got strings \\[\\['1', '2'\\]\\]"),
+    (dict(tau_ffw=[[True, False]]), "got booleans"),
+    (dict(tau_ffw=[[1j, 0.0]]), "got complex numbers"),
+    (dict(tau_ffw=[[10**400, 0]]), "got a number too large for a float"),
 ])
 def test_bad_corrections(kwargs, match):
     with pytest.raises(ParameterError, match=match):

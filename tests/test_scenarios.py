@@ -252,3 +252,27 @@ def test_settings_json_is_kept_per_scenario():
 def test_scenario_requires_path_object():
     with pytest.raises(ScenarioError, match="path"):
         Scenario("custom", "A")  # type: ignore[arg-type]
+
+
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("make, error, match", [
+    (lambda: effects.TorqueRipple(A_t=("1", 0.0, 0.0)), flexarm.errors.ParameterError, r"TorqueRipple.A_t = '1': must be a number"),
+    (lambda: effects.TcpForce(A_F=True), flexarm.errors.ParameterError, "TcpForce.A_F = True: must be a number"),
+    (lambda: effects.MotorChirp(f0=1j), flexarm.errors.ParameterError, "MotorChirp.f0 = 1j: must be a number"),
+    (lambda: Mounting(r=("0.1", 0.0)), flexarm.errors.ParameterError, r"Mounting.r\[x\] = '0.1': must be a number"),
+    (lambda: Mounting(dphi=None), flexarm.errors.ParameterError, "Mounting.dphi = None: must be a number"),
+    (lambda: RobotParameters.nominal().replace(m=(10**400, 1.0)), flexarm.errors.ParameterError,
+     r"RobotParameters.m\[joint 1\] = 1000.*: must be a number within a float's range"),
+    (lambda: paths.PathLimits(max_speed=True), flexarm.errors.PathError, "PathLimits.max_speed = True"),
+    (lambda: paths.PathLimits(max_speed=10**400), flexarm.errors.PathError, "PathLimits.max_speed = 1000"),
+    (lambda: paths.cartesian_path([(1.3, 0.8), ("1.4", 0.9)], [0.5]), flexarm.errors.PathError, "pair of numbers"),
+    (lambda: paths.cartesian_path([(1.3, 0.8), (1.4, 0.9)], ["0.5"]), flexarm.errors.PathError, "durations must be a list of numbers"),
+    (lambda: paths.cartesian_path([(1.3, 0.8), (1.4, 0.9)], [0.5], hold=(True, 0.1)), flexarm.errors.PathError, "hold must be a pair"),
+    (lambda: scenarios.scenario("sim1", "A", drift=("0.1", 0.0)), ScenarioError, "drift = \\('0.1', 0.0\\): must be a pair of finite numbers"),
+])
+def test_numbers_are_real_numbers_not_strings_or_booleans(make, error, match):
+    """Every numeric setting takes real numbers only: a string, a boolean or a complex number is refused in one
+    line, never converted (float("0.5") and float(True) did it); integers too large for a float too."""
+    with pytest.raises(error, match=match) as info:
+        make()
+    assert "\n" not in str(info.value)

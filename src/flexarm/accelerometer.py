@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from . import kinematics
 from .errors import ParameterError, shown
-from .parameters import RobotParameters
+from .parameters import RobotParameters, real_number
 
 __all__ = ["Mounting", "rotation", "specific_force"]
 
@@ -38,13 +38,13 @@ class Mounting:
 
     def __post_init__(self) -> None:
         try:
-            r = (float(self.r[0]), float(self.r[1]))
             if len(self.r) != 2:
                 raise TypeError
-        except (TypeError, ValueError, IndexError):
+            r = (real_number(self.r[0], "Mounting.r[x]"), real_number(self.r[1], "Mounting.r[z]"))
+        except (TypeError, IndexError):
             raise ParameterError(f"Mounting.r = {shown(self.r)}: must be a pair (rx, rz) in m") from None
         object.__setattr__(self, "r", r)
-        object.__setattr__(self, "dphi", float(self.dphi))
+        object.__setattr__(self, "dphi", real_number(self.dphi, "Mounting.dphi"))
         for name, v in (("r[x]", r[0]), ("r[z]", r[1]), ("dphi", self.dphi)):
             if not math.isfinite(v):
                 raise ParameterError(f"Mounting.{name} = {shown(v)}: must be finite")

@@ -27,7 +27,6 @@ the compiled default to round-off).
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol, runtime_checkable
@@ -37,8 +36,8 @@ from numpy.typing import ArrayLike
 
 from . import plugins
 from .corrections import Corrections
-from .errors import ControllerError, FlexarmError, describe, shown
-from .parameters import ControllerParameters, RobotParameters
+from .errors import ControllerError, FlexarmError
+from .parameters import ControllerParameters, RobotParameters, real_values
 
 __all__ = [
     "Controller",
@@ -268,27 +267,12 @@ def _real_pair(value: object, who: str | Callable[[], str], expected: str = "2 m
     """``value`` as two float64 numbers (any real numeric type), or ``error``: "{who} {verb} ...; expected {expected}"."""
     expected = f"expected {expected} as real numbers"
     try:
-        a = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
-    except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
-        raise error(f"{_text(who)} {verb} {type(value).__name__}, which is not numbers "
-                    f"({describe(exc)}); {expected}") from None
-    if a.dtype.kind == "O" and a.size and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
-                                              for v in a.flat):
-        try:  # Python integers beyond 64 bits, fractions, decimals: real numbers all the same
-            a = a.astype(float)
-        except OverflowError:
-            raise error(f"{_text(who)} {verb} a number too large for a float: {shown(value)}; {expected}") from None
-        except Exception as exc:  # noqa: BLE001
-            raise error(f"{_text(who)} {verb} {shown(value)}, which is not numbers "
-                        f"({describe(exc)}); {expected}") from None
-    if a.dtype.kind not in "iuf":
-        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(a.dtype.kind)
-        what = f"{kind} {shown(value)}" if kind else f"{type(value).__name__} {shown(value)}"
-        raise error(f"{_text(who)} {verb} {what}; {expected}")
+        a = real_values(value)
+    except TypeError as exc:
+        raise error(f"{_text(who)} {verb} {exc}; {expected}") from None
     if a.shape != (2,):
         raise error(f"{_text(who)} {verb} shape {a.shape}; {expected}, shape (2,): one per joint")
-    with np.errstate(over="ignore"):  # a float128 beyond float64's range becomes inf: refused as not finite
-        return a.astype(np.float64)
+    return a
 
 
 def _text(who: str | Callable[[], str]) -> str:

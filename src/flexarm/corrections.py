@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .errors import ParameterError
+from .parameters import real_values
 
 __all__ = ["Corrections", "CORRECTION_SIGNALS"]
 
@@ -35,9 +36,9 @@ CORRECTION_SIGNALS: dict[str, tuple[str, str, str]] = {
 
 def _array(name: str, value: ArrayLike) -> np.ndarray:
     try:
-        a = np.array(value, dtype=float, copy=True)
-    except (TypeError, ValueError):
-        raise ParameterError(f"Corrections.{name}: must be an array of numbers, shape (n, 2)") from None
+        a = np.array(real_values(value), copy=True)  # real numbers only, never converted strings or booleans
+    except TypeError as exc:
+        raise ParameterError(f"Corrections.{name}: must be an array of real numbers, shape (n, 2); got {exc}") from None
     if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] < 1:
         raise ParameterError(f"Corrections.{name} has shape {a.shape}: must be (n, 2), one row per sample")
     bad = ~np.isfinite(a)

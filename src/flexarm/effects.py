@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .errors import ParameterError, shown
-from .parameters import RobotParameters
+from .parameters import RobotParameters, real_number
 
 __all__ = [
     "TorqueRipple",
@@ -34,10 +34,8 @@ def _validate(obj: object, nonneg: tuple[str, ...] = ()) -> None:
     where = type(obj).__name__
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
-        try:
-            coerced = tuple(float(x) for x in v) if isinstance(v, (tuple, list)) else float(v)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{where}.{f.name} = {shown(v)}: must be a number") from None
+        label = f"{where}.{f.name}"
+        coerced = tuple(real_number(x, label) for x in v) if isinstance(v, (tuple, list)) else real_number(v, label)
         if isinstance(f.default, tuple) and (
             not isinstance(coerced, tuple) or len(coerced) != len(f.default)
         ):

@@ -122,9 +122,10 @@ def shown(value: object) -> str:
     '[1.0, 1.0, 1.0, 1.0, ...]'
     """
     try:
-        return _SHOWN.repr(value)
+        text = _SHOWN.repr(value)
     except Exception:  # noqa: BLE001 (a value whose repr raises is still refused with a message)
         return f"<{type(value).__name__} object>"
+    return " ".join(text.split()) if "\n" in text else text  # NumPy's repr of a 2-d array has lines
 
 
 def describe(exc: BaseException) -> str:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
 from dataclasses import dataclass, field
 from functools import cache
@@ -25,9 +26,9 @@ from typing import Any, Callable, ClassVar, Self
 
 import numpy as np
 
-from .errors import InputFileError, ParameterError, shown
+from .errors import FlexarmError, InputFileError, ParameterError, describe, shown
 
-__all__ = ["RobotParameters", "ControllerParameters", "load_parameters", "MAX_TOML_DEPTH"]
+__all__ = ["RobotParameters", "ControllerParameters", "load_parameters", "MAX_TOML_DEPTH", "real_number", "real_values"]
 
 Pair = tuple[float, float]
 
@@ -149,11 +150,61 @@ class _ParameterSet:
         return [(f.name, f.metadata["unit"], f.metadata["doc"]) for f in dataclasses.fields(cls)]
 
 
+def real_number(value: Any, label: str, error: type[FlexarmError] = ParameterError) -> float:
+    """``value`` as a float if it is a real number (an int or float, Python's or NumPy's).
+
+    Refused, never converted: booleans, strings (``"1.5"``), complex numbers, other objects, and
+    integers too large for a float (``10**400``).
+
+    Raises
+    ------
+    error
+        ``"{label} = {value}: must be a number"`` (the value abbreviated).
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise error(f"{label} = {shown(value)}: must be a number")
+    try:
+        return float(value)
+    except (OverflowError, TypeError, ValueError):
+        raise error(f"{label} = {shown(value)}: must be a number within a float's range") from None
+
+
+def real_values(value: Any) -> np.ndarray:
+    """``value`` as a float64 array (any shape) if every element is a real number.
+
+    Integers and floats of any width (Python's, NumPy's, integers beyond 64 bits that fit a
+    float) are accepted; a float beyond float64's range becomes inf (for the caller's finiteness
+    check). Refused, never converted: booleans, strings, complex numbers (NumPy would drop the
+    imaginary part with only a warning), other objects, and what ``np.asarray`` itself fails on.
+
+    Raises
+    ------
+    TypeError
+        Saying what ``value`` is instead, abbreviated, for the caller's message (e.g.
+        ``"strings ['1', '2']"``, ``"a number too large for a float: [1000...0, 0]"``).
+    """
+    try:
+        a = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
+    except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
+        raise TypeError(f"{type(value).__name__}, which is not numbers ({describe(exc)})") from None
+    if a.dtype.kind == "O" and a.size and all(isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+                                              for v in a.flat):
+        try:  # Python integers beyond 64 bits, fractions: real numbers all the same
+            a = a.astype(float)
+        except OverflowError:
+            raise TypeError(f"a number too large for a float: {shown(value)}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise TypeError(f"{shown(value)}, which is not numbers ({describe(exc)})") from None
+    if a.dtype.kind not in "iuf":
+        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(a.dtype.kind)
+        raise TypeError(f"{kind} {shown(value)}" if kind else f"{type(value).__name__} {shown(value)}")
+    with np.errstate(over="ignore"):  # a float128 beyond float64's range: inf, refused as not finite
+        return a.astype(np.float64, copy=False)
+
+
 def _coerce(where: str, name: str, value: Any, per_joint: bool) -> float | Pair:
     def number(v: Any, label: str) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ParameterError(f"{label} = {shown(v)}: must be a number")
-        return float(v)
+        return real_number(v, label)
 
     if not per_joint:
         return number(value, f"{where}.{name}")

@@ -30,7 +30,7 @@ from numpy.polynomial import Polynomial
 from . import _kernel, kinematics
 from ._jet import Jet
 from .errors import InputFileError, PathError, shown
-from .parameters import TS_RANGE, RobotParameters
+from .parameters import TS_RANGE, RobotParameters, real_number
 
 __all__ = [
     "Path",
@@ -97,7 +97,8 @@ class PathLimits:
     def __post_init__(self) -> None:
         for name in ("max_speed", "max_acceleration", "waypoint_tolerance"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, (int, float)) and math.isfinite(real_number(v, f"PathLimits.{name}", PathError))
+                    and v > 0):
                 raise PathError(f"PathLimits.{name} = {shown(v)}: must be a finite number > 0")
 
 
@@ -516,10 +517,10 @@ def _in_annulus(P: np.ndarray, params: RobotParameters) -> np.ndarray:
 
 
 def _points(points: Sequence[Sequence[float]], what: str) -> list[tuple[float, float]]:
-    try:
-        pts = [(float(p[0]), float(p[1])) for p in points]
+    try:  # real numbers only (a string or a boolean is not a coordinate): real_number's PathError is a ValueError
         if any(len(p) != 2 for p in points):
             raise ValueError
+        pts = [(real_number(p[0], what, PathError), real_number(p[1], what, PathError)) for p in points]
     except (TypeError, ValueError, IndexError):
         raise PathError(f"{what}: each point must be a pair of numbers, got {shown(points)}") from None
     if len(pts) < 2:
@@ -531,8 +532,8 @@ def _points(points: Sequence[Sequence[float]], what: str) -> list[tuple[float, f
 
 def _durations(durations: Sequence[float], n: int, what: str) -> list[float]:
     try:
-        ds = [float(d) for d in durations]
-    except (TypeError, ValueError, OverflowError):
+        ds = [real_number(d, what, PathError) for d in durations]
+    except (TypeError, ValueError):
         raise PathError(f"{what}: durations must be a list of numbers [s], got {shown(durations)}") from None
     if len(ds) != n:
         raise PathError(f"{what}: {n} segment durations needed, got {len(ds)}")
@@ -557,9 +558,9 @@ def _segments(
 
 def _hold(hold: tuple[float, float], what: str) -> tuple[float, float]:
     try:
-        h = (float(hold[0]), float(hold[1]))
         if len(hold) != 2:
             raise ValueError
+        h = (real_number(hold[0], what, PathError), real_number(hold[1], what, PathError))
     except (TypeError, ValueError, IndexError):
         raise PathError(f"{what}: hold must be a pair (before, after) of times >= 0 s, got {shown(hold)}") from None
     if not all(math.isfinite(v) and v >= 0 for v in h):

@@ -27,7 +27,7 @@ from .accelerometer import Mounting
 from .dynamics import FULL, ModelComplexity
 from .effects import DriftWalk, MeasurementNoise, ModelError, MotorChirp, ResolverRipple, TcpForce, TorqueRipple
 from .errors import ScenarioError, shown
-from .parameters import ControllerParameters, RobotParameters
+from .parameters import ControllerParameters, RobotParameters, real_number
 from .paths import Path, PathLimits, get_path
 
 __all__ = [
@@ -126,9 +126,11 @@ class Scenario:
             if not (isinstance(value, kind) or (name in _OPTIONAL and value is None)):
                 accepted = kind.__name__ + (" or None" if name in _OPTIONAL else "")
                 raise ScenarioError(f"{name} = {shown(value)}: must be a {accepted}")
-        try:
-            drift = (float(self.drift[0]), float(self.drift[1]))
-            if len(self.drift) != 2 or not all(math.isfinite(v) for v in drift):
+        try:  # real numbers only: real_number's ScenarioError is a ValueError
+            if len(self.drift) != 2:
+                raise ValueError
+            drift = (real_number(self.drift[0], "drift", ScenarioError), real_number(self.drift[1], "drift", ScenarioError))
+            if not all(math.isfinite(v) for v in drift):
                 raise ValueError
         except (TypeError, ValueError, IndexError):
             raise ScenarioError(f"drift = {shown(self.drift)}: must be a pair of finite numbers in m/s^2") from None

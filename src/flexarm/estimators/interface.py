@@ -10,8 +10,8 @@ import numpy as np
 
 from ..accelerometer import Mounting
 from ..effects import MeasurementNoise
-from ..errors import EstimatorError, describe, shown
-from ..parameters import ControllerParameters, RobotParameters
+from ..errors import EstimatorError, shown
+from ..parameters import ControllerParameters, RobotParameters, real_values
 
 __all__ = ["EstimatorInput", "Estimate", "Estimator", "estimator_input", "check_estimate"]
 
@@ -198,17 +198,11 @@ def check_estimate(est: object, n: int, name: str = "estimator") -> Estimate:
 
 
 def _real_array(value: object, what: str) -> np.ndarray:
-    """``value`` as a float array; a complex or non-numeric one is an :class:`EstimatorError`."""
+    """``value`` as a float array; anything but real numbers (complex, booleans, strings) is an :class:`EstimatorError`."""
     try:
-        arr = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
-    except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
-        raise EstimatorError(f"{what} is not numeric ({type(value).__name__}; {describe(exc)})") from None
-    if np.iscomplexobj(arr):
-        raise EstimatorError(f"{what} is complex (dtype {arr.dtype}): an estimate must be real")
-    if arr.dtype.kind not in "iuf":  # booleans, strings, objects: refused, never coerced
-        raise EstimatorError(f"{what} is not numeric (dtype {arr.dtype})")
-    with np.errstate(over="ignore"):  # a float128 beyond float64's range: inf, refused as not finite
-        return arr.astype(float)
+        return real_values(value)
+    except TypeError as exc:
+        raise EstimatorError(f"{what} is not real numbers: {exc}") from None
 
 
 def _check_covariance(cov: np.ndarray, what: str) -> None:
