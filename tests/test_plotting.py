@@ -193,6 +193,13 @@ def test_a_run_with_non_finite_signals_is_refused_in_one_line(run, tmp_path, cap
         plotting.arm_animation(bad, out=tmp_path / "nan.gif")
 
 
+def test_settings_nested_too_deep_are_one_line(run):
+    bad = run.copy()
+    bad.attrs["settings"] = '{"robot": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    with pytest.raises(InputFileError, match=r"^run attribute 'settings': no usable robot parameters \(RecursionError"):
+        plotting.robot_parameters(bad)
+
+
 # -- paths_plot ----------------------------------------------------------------------------------
 
 

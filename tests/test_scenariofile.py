@@ -254,6 +254,16 @@ def test_dataset_without_settings():
         scenario_from_dataset(ds)
 
 
+def test_dataset_settings_nested_too_deep():
+    """A run file's settings JSON nested thousands deep (json's RecursionError) or just too deep: one line."""
+    ds = simulate(scenario("ideal", "A"))
+    for depth in (100_000, 20):
+        ds.attrs["settings"] = '{"name": "ideal", "robot": ' + "[" * depth + "]" * depth + "}"
+        with pytest.raises(InputFileError, match=r"^run of scenario ideal, path A, settings: tables or arrays nested "
+                                                 r"more than MAX_TOML_DEPTH = 16 deep"):
+            scenario_from_dataset(ds)
+
+
 # -- the command line -------------------------------------------------------------------------
 
 

@@ -298,20 +298,33 @@ def parse_toml(text: str, where: str) -> dict[str, Any]:
 
     Nested more than :data:`MAX_TOML_DEPTH` deep (tables and arrays) is refused too.
     """
-    too_deep = InputFileError(f"{where}: tables or arrays nested more than MAX_TOML_DEPTH = {MAX_TOML_DEPTH} "
-                              "deep; a flexarm file nests 4 deep at most")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{where}: not valid TOML: {exc}") from None
     except RecursionError:  # thousands deep: the parser's own recursion
-        raise too_deep from None
-    level, depth = [data], 1
-    while level:  # breadth first, without recursion
-        if depth > MAX_TOML_DEPTH:
-            raise too_deep
+        data = None
+    return check_nesting(data, where)
+
+
+def check_nesting(data: Any, where: str) -> Any:
+    """``data`` (parsed TOML or JSON: dicts and lists) if nested at most :data:`MAX_TOML_DEPTH` deep.
+
+    ``data = None`` stands for a parser that ran out of recursion (nested thousands deep).
+
+    Raises
+    ------
+    InputFileError
+        Nested deeper, naming ``where``.
+    """
+    too_deep, level, depth = data is None, [data], 1
+    while level and not too_deep:  # breadth first, without recursion; data itself is depth 1
         level = [v for c in level for v in (c.values() if isinstance(c, dict) else c) if isinstance(v, (dict, list))]
         depth += 1
+        too_deep = bool(level) and depth > MAX_TOML_DEPTH
+    if too_deep:
+        raise InputFileError(f"{where}: tables or arrays nested more than MAX_TOML_DEPTH = {MAX_TOML_DEPTH} "
+                             "deep; a flexarm file nests 4 deep at most")
     return data
 
 

@@ -36,7 +36,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from . import kinematics, paths
-from .errors import InputFileError, ParameterError, shown
+from .errors import InputFileError, ParameterError, describe, shown
 from .io import atomic_path
 from .metrics import MM_PER_M, summary, tcp_error
 from .parameters import RobotParameters
@@ -139,8 +139,8 @@ def robot_parameters(ds: xr.Dataset) -> RobotParameters:
     try:
         d = json.loads(text)["robot"]
         return RobotParameters(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
-    except (ValueError, KeyError, TypeError) as exc:
-        raise InputFileError(f"run attribute 'settings': no usable robot parameters ({exc})") from None
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:  # RecursionError: JSON nested thousands deep
+        raise InputFileError(f"run attribute 'settings': no usable robot parameters ({describe(exc)})") from None
 
 
 @dataclass(frozen=True)

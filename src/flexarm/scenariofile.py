@@ -36,7 +36,7 @@ from typing import Any
 
 from . import __version__
 from .errors import FlexarmError, InputFileError, shown
-from .parameters import parse_toml, read_text_file
+from .parameters import check_nesting, parse_toml, read_text_file
 from .paths import get_path, path_spec
 from .scenarios import _FIELD_TYPES, _OPTIONAL, REGISTRY, Scenario, _apply_overrides, _lookup
 
@@ -243,7 +243,9 @@ def scenario_from_dataset(ds: Any) -> Scenario:
     except (KeyError, TypeError, ValueError):
         raise InputFileError(f"{where}: no 'settings' attribute with the run's scenario "
                              "(is it a flexarm run?)") from None
-    return scenario_from_data(data, where=f"{where}, settings")
+    except RecursionError:  # nested thousands deep: refused as too deep
+        data = None
+    return scenario_from_data(check_nesting(data, f"{where}, settings"), where=f"{where}, settings")
 
 
 def scenario_from_data(data: dict[str, Any], *, where: str = "scenario data",
