@@ -640,3 +640,10 @@ def test_every_error_and_warning_is_printed_on_one_line(monkeypatch, capsys):
     assert cli.main(["info"]) == 2
     assert capsys.readouterr().err == ("flexarm info: warning: a record | was damaged\n"
                                        "flexarm info: error: cannot read it (OSError: first | second | )\n")
+
+
+def test_an_option_value_is_echoed_abbreviated(capsys):
+    """A refused option value of a megabyte is shown abbreviated, on one short line."""
+    assert cli.main(["run", "--scenario", "sim1", "--path", "A", "--out", "x.nc", "--ts", "x" * 1_000_000]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("flexarm run: error: argument --ts: 'xxx") and "..." in err and len(err) < 400

@@ -426,6 +426,10 @@ def test_simulator_misuse():
         sim.step([1.0, 2.0, 3.0])
     with pytest.raises(ControllerError, match="non-finite"):
         sim.step([np.nan, 0.0])
+    with pytest.raises(ControllerError, match=r"Simulator.step at sample 0 .* returned strings \['1', '2'\]"):
+        sim.step(["1", "2"])
+    with pytest.raises(ControllerError, match=r"returned booleans"):
+        sim.step(np.array([True, True]))
     assert sim.k == 0  # refused torques do not advance the run
     for _ in range(sim.n):
         sim.step(sim.context.tau_ffw[sim.k])  # feed-forward only, open loop

@@ -34,6 +34,8 @@ def sine(f, n=4000):
     (dict(cutoff=-1.0), "cutoff = -1.0 Hz"), (dict(cutoff=float("nan")), "finite"),
     (dict(order=0), "order = 0"), (dict(order=2.0), "order = 2.0"), (dict(inverse="lifted"), "inverse = 'lifted'"),
     (dict(gain="0.5"), "must be a finite number"),
+    (dict(gain=10**400), "LearningLaw.gain = 1000.*: must be a number within a float's range"),
+    (dict(cutoff=[20.0] * 1_000_000), r"^LearningLaw.cutoff = \[20.0, 20.0, 20.0, 20.0, \.\.\.\]: must be a finite number$"),
 ])
 def test_law_validation(bad, match):
     with pytest.raises(ParameterError, match=match):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption, one_line
+from .errors import FlexarmError, FlexarmWarning, SimulationError, interruption, one_line, shown
 from .scenarios import MAX_SEED
 
 __all__ = ["main"]
@@ -33,7 +33,7 @@ def _integer(minimum: int, maximum: int | None = None):  # noqa: ANN202
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({accepted})") from None
+            raise argparse.ArgumentTypeError(f"{shown(text)} is not an integer ({accepted})") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{value} is less than {minimum} ({accepted})")
         if maximum is not None and value > maximum:
@@ -55,7 +55,7 @@ def _ranges(text: str) -> dict[str, float]:
                 raise ValueError
             out[name.strip()] = float(value)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{item!r} is not NAME=NUMBER (e.g. k_low=0.2)") from None
+            raise argparse.ArgumentTypeError(f"{shown(item)} is not NAME=NUMBER (e.g. k_low=0.2)") from None
     return out
 
 
@@ -63,7 +63,7 @@ def _positive_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        raise argparse.ArgumentTypeError(f"{shown(text)} is not a number") from None
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
     return value

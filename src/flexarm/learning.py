@@ -49,9 +49,9 @@ import numpy as np
 
 from . import estimators, kinematics, simulation
 from .corrections import Corrections
-from .errors import ParameterError, SimulationError
+from .errors import ParameterError, SimulationError, shown
 from .feedforward import FeedForward, feedforward
-from .parameters import RobotParameters
+from .parameters import RobotParameters, real_number
 from .paths import PathSample
 from .scenarios import Scenario
 
@@ -104,17 +104,17 @@ class LearningLaw:
     def __post_init__(self) -> None:
         for name in ("gain", "cutoff"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise ParameterError(f"LearningLaw.{name} = {v!r}: must be a finite number")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(real_number(v, f"LearningLaw.{name}")):
+                raise ParameterError(f"LearningLaw.{name} = {shown(v)}: must be a finite number")
             object.__setattr__(self, name, float(v))
         if not 0.0 < self.gain <= 1.0:
-            raise ParameterError(f"LearningLaw.gain = {self.gain!r}: must be in (0, 1]")
+            raise ParameterError(f"LearningLaw.gain = {shown(self.gain)}: must be in (0, 1]")
         if not self.cutoff > 0.0:
-            raise ParameterError(f"LearningLaw.cutoff = {self.cutoff!r} Hz: must be > 0")
+            raise ParameterError(f"LearningLaw.cutoff = {shown(self.cutoff)} Hz: must be > 0")
         if isinstance(self.order, bool) or not isinstance(self.order, int) or not 1 <= self.order <= 8:
-            raise ParameterError(f"LearningLaw.order = {self.order!r}: must be an integer in 1..8")
+            raise ParameterError(f"LearningLaw.order = {shown(self.order)}: must be an integer in 1..8")
         if self.inverse not in ("feedforward", "gear"):
-            raise ParameterError(f"LearningLaw.inverse = {self.inverse!r}: must be 'feedforward' or 'gear'")
+            raise ParameterError(f"LearningLaw.inverse = {shown(self.inverse)}: must be 'feedforward' or 'gear'")
 
     def q_filter(self, x: np.ndarray, ts: float) -> np.ndarray:
         """The zero-phase Q filter along time (axis 0) of samples ``ts`` apart [s].
