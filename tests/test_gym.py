@@ -179,6 +179,10 @@ def test_bad_arguments():
         fgym.TrackingEnv(render_mode="human")
     with pytest.raises(ValueError, match="max_torque"):
         fgym.TrackingEnv(max_torque=0.0)
+    for bad in (10**400, "1", True, [1.0] * 1_000_000):  # one line each, a ParameterError (also a ValueError)
+        with pytest.raises(flexarm.errors.ParameterError, match="^max_torque = ") as info:
+            fgym.TrackingEnv(max_torque=bad)
+        assert len(str(info.value)) < 200
     with pytest.raises(flexarm.errors.ScenarioError):
         fgym.TrackingEnv(scenario="sim9")
 

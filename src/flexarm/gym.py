@@ -56,7 +56,8 @@ except ImportError:  # pragma: no cover (the extra is installed in the test envi
 
 from . import kinematics
 from .controllers import Pid, _real_pair
-from .errors import ControllerError, SimulationError, shown
+from .parameters import real_number
+from .errors import ControllerError, ParameterError, SimulationError, shown
 from .scenarios import scenario as make_scenario
 from .stepping import Simulator
 
@@ -100,9 +101,9 @@ class TrackingEnv(gymnasium.Env):
     def __init__(self, scenario: str = "sim1", path: Any = "A", *, max_torque: float = 1.0,
                  render_mode: str | None = None, **overrides: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode = {shown(render_mode)}: accepted: None, 'rgb_array'")
-        if not (isinstance(max_torque, (int, float)) and math.isfinite(max_torque) and max_torque > 0):
-            raise ValueError(f"max_torque = {shown(max_torque)}: must be a finite number > 0 (N m)")
+            raise ParameterError(f"render_mode = {shown(render_mode)}: accepted: None, 'rgb_array'")
+        if not (math.isfinite(real_number(max_torque, "max_torque")) and max_torque > 0):
+            raise ParameterError(f"max_torque = {shown(max_torque)}: must be a finite number > 0 (N m)")
         self._make = lambda seed: make_scenario(scenario, path, seed=seed, **overrides)
         self.render_mode = render_mode
         self.max_torque = float(max_torque)
