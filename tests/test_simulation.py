@@ -290,6 +290,8 @@ def test_substeps_follow_the_fastest_dynamics():
     (dict(jm=(1e-300, 1e-300)), ["friction_rate = 2.5e+301 1/s", "jm = [1e-300, 1e-300]"]),
     (dict(f_c=(1e308, 1e308), alpha=(1e308, 1e308)), ["friction_rate = inf 1/s", "an unbounded number of RK4 steps"]),
     (dict(d=(1e-6, 1e-6)), ["feed-forward's deflection ODE, of rate k_high / d = 1e+12 1/s", "d = [1e-06, 1e-06]"]),
+    (dict(l=(1e308, 1e308)), ["spring_frequency = inf rad/s", "an unbounded number of RK4 steps"]),  # an OverflowError
+    (dict(l=(1e100, 1e100)), ["spring_frequency = inf rad/s"]),  # the arm's eigenvalue 0 by round-off: a ZeroDivisionError
 ])
 def test_a_robot_too_stiff_to_integrate_is_refused_before_anything_runs(change, words, monkeypatch):
     """More than MAX_SUBSTEPS RK4 steps per sample: one line naming the rate and the parameters, no warning,

@@ -141,7 +141,10 @@ def spring_frequency(robot: RobotParameters) -> float:
     """
     poses = [[0.0, -math.pi / 2], [0.0, math.pi / 2]]
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # inf or nan, refused by substeps
-        lam = min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix(poses, robot))
+        try:
+            lam = np.float64(min(_smallest_eigenvalue(m) for m in dynamics.arm_mass_matrix(poses, robot)))
+        except OverflowError:  # Python's float power of a length of 1e308: the modes are unbounded too
+            return math.inf  # (lam a NumPy float: 0 from round-off at lengths of 1e100 divides to inf)
         eta, jm = np.asarray(robot.eta), np.asarray(robot.jm)
         return float(np.sqrt(np.sum(np.asarray(robot.k_high) * (1.0 / lam + 1.0 / (jm * eta**2)))))
 
