@@ -322,6 +322,15 @@ def test_an_absurd_gear_ratio_diverges_without_numpy_warnings():
             simulate(sc)
 
 
+@pytest.mark.parametrize("name", ["sigma_qm", "sigma_acc"])
+def test_a_noise_level_that_overflows_is_refused_without_warnings(name):
+    sc = scenario("sim1", SHORT, noise=effects.MeasurementNoise(**{name: 1e308}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ParameterError, match=rf"^scenario sim1 on path short: MeasurementNoise.{name} = 1e\+308 overflows"):
+            simulate(sc)
+
+
 def test_the_step_cap_admits_every_nominal_setting():
     """The nominal robot at the longest sample period and the tightest budget: under the cap, as documented."""
     n = simulation.substeps(TS_RANGE[1], P0, tcp_accuracy=MIN_TCP_ACCURACY)

@@ -275,8 +275,13 @@ def prepare(
     x0 = np.concatenate((q0, np.zeros(4)))
     n = sample.t.size
     if sc.noise is not None:
-        qm_noise = _stream(sc.seed, "qm_noise").standard_normal((n, 2)) * sc.noise.sigma_qm
-        acc_noise = _stream(sc.seed, "acc_noise").standard_normal((n, 2)) * sc.noise.sigma_acc
+        with np.errstate(over="ignore"):  # a sigma near 1e308: refused below, without NumPy's warning
+            qm_noise = _stream(sc.seed, "qm_noise").standard_normal((n, 2)) * sc.noise.sigma_qm
+            acc_noise = _stream(sc.seed, "acc_noise").standard_normal((n, 2)) * sc.noise.sigma_acc
+        for name, drawn in (("sigma_qm", qm_noise), ("sigma_acc", acc_noise)):
+            if not np.isfinite(drawn).all():
+                raise ParameterError(f"scenario {sc.name} on path {sc.path.name}: MeasurementNoise.{name} = "
+                                     f"{getattr(sc.noise, name):g} overflows the noise it draws")
     else:
         qm_noise = acc_noise = np.zeros((n, 2))
     qm_ref, tau_ffw = ff.qm_ref, ff.tau_ffw
