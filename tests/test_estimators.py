@@ -327,6 +327,21 @@ def test_cli_score_refuses_bad_options(args, match, capsys):
     assert len(err.splitlines()) == 1 and match in err, err
 
 
+def test_score_refuses_two_records_of_one_label(tmp_path):
+    """The table names a record by scenario, path name and seed: aliases of one scenario, one CSV file given
+    twice, or two CSV files of one name would be averaged as one; refused before anything runs."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for d in ("a", "b"):
+        (tmp_path / d / "short.csv").write_text("t,x,z\n0.1,1.30,0.80\n0.8,1.42,0.92\n")
+    one, other = str(tmp_path / "a" / "short.csv"), str(tmp_path / "b" / "short.csv")
+    for scenarios, paths_, words in ((["sim1", "sim1-v1"], "A", "scenario 'sim1-v1' on path 'A' and scenario 'sim1' on path 'A'"),
+                                     ("sim1", [one, other], "are both labelled sim1 on path short"),
+                                     ("sim1", [one, str(tmp_path / "a" / ".." / "a" / "short.csv")], "labelled sim1 on path short")):
+        with pytest.raises(EstimatorError, match=words):
+            flexarm.score(estimators="motor", scenarios=scenarios, paths=paths_)
+
+
 def test_score_of_a_run_refuses_repeats_and_a_truth_that_is_not_finite(tmp_path, capsys):
     """score --run: a repeated estimator is refused as in score; a run whose true P holds NaN gives one
     line naming the sample, not a table of "nan / nan" and exit 0; nor does a non-finite measurement."""

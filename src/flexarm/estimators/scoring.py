@@ -156,8 +156,15 @@ def score(
     _once(scenarios, "scenarios", scenarios)
     _once(paths, "paths", paths)
     records = [(s, p, k) for s in scenarios for p in paths for k in seed_list]
+    labels: dict[tuple[str, str, int], tuple[str, str]] = {}
     for s, p, k in records:
-        make_scenario(s, p, seed=k)
+        sc = make_scenario(s, p, seed=k)
+        label = (sc.name, sc.path.name, k)  # what the table and the CSV rows name a record by
+        if label in labels:  # two names of one scenario (sim1, sim1-v1), one CSV file twice, two files of one name
+            raise EstimatorError(f"scenario {shown(s)} on path {shown(p)} and scenario {shown(labels[label][0])} on path "
+                                 f"{shown(labels[label][1])} are both labelled {sc.name} on path {sc.path.name}: "
+                                 "give each scenario and path once, and paths of different names")
+        labels[label] = (s, p)
     done = dict(map_runs(partial(_score_record, tuple(names)), list(enumerate(records)),
                          scheduler=scheduler, workers=workers, error=EstimatorError))
     return [row for i in range(len(records)) for row in done[i]]
