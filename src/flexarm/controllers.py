@@ -265,13 +265,12 @@ def check_torque(value: object, who: str | Callable[[], str]) -> np.ndarray:
 def _real_pair(value: object, who: str | Callable[[], str], expected: str = "2 motor torques [N m]", *,
                verb: str = "returned", error: type[FlexarmError] = ControllerError) -> np.ndarray:
     """``value`` as two float64 numbers (any real numeric type), or ``error``: "{who} {verb} ...; expected {expected}"."""
-    expected = f"expected {expected} as real numbers"
     try:
         a = real_values(value)
     except TypeError as exc:
-        raise error(f"{_text(who)} {verb} {exc}; {expected}") from None
+        raise error(f"{_text(who)} {verb} {exc}; expected {expected} as real numbers") from None
     if a.shape != (2,):
-        raise error(f"{_text(who)} {verb} shape {a.shape}; {expected}, shape (2,): one per joint")
+        raise error(f"{_text(who)} {verb} shape {a.shape}; expected {expected} as real numbers, shape (2,): one per joint")
     return a
 
 

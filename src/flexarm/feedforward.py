@@ -74,7 +74,7 @@ def ode_substeps(ts: float, params: RobotParameters) -> int:
     rates = [params.k_high[i] / params.d[i] for i in range(2) if params.d[i] > 0.0]
     rate = max(rates, default=0.0)
     return step_count(ts * rate / _ODE_STEP_PER_TIME_CONSTANT,
-                      f"the feed-forward's deflection ODE, of rate k_high / d = {rate:.3g} 1/s "
+                      lambda: f"the feed-forward's deflection ODE, of rate k_high / d = {rate:.3g} 1/s "
                       f"(k_high = [{params.k_high[0]:.3g}, {params.k_high[1]:.3g}] N m/rad, "
                       f"d = [{params.d[0]:.3g}, {params.d[1]:.3g}] N m s/rad), at Ts = {ts:g} s,")
 

@@ -169,6 +169,9 @@ def real_number(value: Any, label: str, error: type[FlexarmError] = ParameterErr
         raise error(f"{label} = {shown(value)}: must be a number within a float's range") from None
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def real_values(value: Any) -> np.ndarray:
     """``value`` as a float64 array (any shape) if every element is a real number.
 
@@ -187,6 +190,9 @@ def real_values(value: Any) -> np.ndarray:
         a = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
     except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
         raise TypeError(f"{type(value).__name__}, which is not numbers ({describe(exc)})") from None
+    dtype = a.dtype
+    if dtype.kind in "iuf" and dtype.itemsize <= 8:  # the common case, first (a controller's list, per sample)
+        return a if dtype is _FLOAT64 else np.asarray(a, dtype=np.float64)
     if a.dtype.kind == "O" and a.size and all(isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
                                               for v in a.flat):
         try:  # Python integers beyond 64 bits, fractions: real numbers all the same

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, NamedTuple
 
@@ -155,11 +156,11 @@ def _smallest_eigenvalue(m: np.ndarray) -> float:
     return float(mean - math.hypot(half_diff, m[0, 1]))
 
 
-def step_count(steps: float, why: str) -> int:
+def step_count(steps: float, why: Callable[[], str]) -> int:
     """``ceil(steps)`` (at least 1) RK4 steps per sample period, or a one-line refusal.
 
-    ``steps`` is the exact (real) number the step rule asks for, ``why`` the rate that forces
-    it, with its value (for the message).
+    ``steps`` is the exact (real) number the step rule asks for; ``why()`` says which rate forces
+    it, with its value (called for the message only).
 
     Raises
     ------
@@ -170,7 +171,7 @@ def step_count(steps: float, why: str) -> int:
     if not steps <= MAX_SUBSTEPS:  # also nan
         count = f"{steps:.3g}" if math.isfinite(steps) else "an unbounded number of"
         raise ParameterError(
-            f"{why} needs {count} RK4 steps per sample period, more than MAX_SUBSTEPS = {MAX_SUBSTEPS} "
+            f"{why()} needs {count} RK4 steps per sample period, more than MAX_SUBSTEPS = {MAX_SUBSTEPS} "
             "(flexarm.simulation): far stiffer or faster than any real robot; check the parameters"
         )
     return max(1, math.ceil(steps))
@@ -214,7 +215,7 @@ def substeps(ts: float, robot: RobotParameters, *, tcp_accuracy: float = TCP_ACC
         why = (f"the springs' spring_frequency = {spring:.3g} rad/s (k_high = {_pair(robot.k_high)} N m/rad "
                f"over the inertias, jm = {_pair(robot.jm)} kg m^2)")
         steps = by_spring
-    return step_count(steps - 1e-9, f"{why} at Ts = {ts:g} s and tcp_accuracy = {tcp_accuracy:g} m")
+    return step_count(steps - 1e-9, lambda: f"{why} at Ts = {ts:g} s and tcp_accuracy = {tcp_accuracy:g} m")
 
 
 def _pair(v: tuple[float, float]) -> str:
