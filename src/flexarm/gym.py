@@ -159,12 +159,13 @@ class TrackingEnv(gymnasium.Env):
             raise ResetNeeded(f"Cannot call TrackingEnv.step() after the episode ended ({self._ended}): "
                               "call reset() to start a new one")
         k = sim.k
-        a = _real_pair(action, lambda: f"TrackingEnv.step at sample {k}", "2 numbers in [-1, 1] (action_space)",
-                       verb="was given the action", error=InvalidAction)
-        if not np.all(np.isfinite(a)):
+        a1, a2 = _real_pair(action, lambda: f"TrackingEnv.step at sample {k}", "2 numbers in [-1, 1] (action_space)",
+                            verb="was given the action", error=InvalidAction).tolist()
+        if not (math.isfinite(a1) and math.isfinite(a2)):
             raise InvalidAction(f"TrackingEnv.step at sample {k} was given the action {shown(action)}, which is not "
                                 "finite; expected 2 numbers in [-1, 1] (action_space)")
-        extra = self.max_torque * np.clip(a, -1.0, 1.0)
+        m = self.max_torque  # clipped to [-1, 1] on scalars: np.clip costs more than the rest of the check
+        extra = np.array((m * min(max(a1, -1.0), 1.0), m * min(max(a2, -1.0), 1.0)))
         try:
             obs = sim._advance(self._pid.step(k, self._obs) + extra)
             if k + 2 == sim.n:  # the last sample's torque: the PID's, so the run is complete
