@@ -95,9 +95,15 @@ def test_site_builds_strictly(tmp_path):
     api = (site / "api" / "index.html").read_text("utf-8")
     assert "flexarm.simulation.simulate" in api and "flexarm.kinematics.inverse" in api
     assert ":func:" not in api and ":class:" not in api
-    # math reaches MathJax in its delimiters, inline and as blocks
+    # math is MathML drawn at build time, inline and as blocks, with no TeX left for a script
     model = (site / "model" / "index.html").read_text("utf-8")
-    assert 'class="arithmatex">\\(' in model and 'class="arithmatex">\\[' in model
+    assert re.search(r'<span class="arithmatex"><math [^>]*display="inline"', model)
+    assert re.search(r'<div class="arithmatex"><math [^>]*display="block"', model)
+    assert 'class="arithmatex">\\(' not in model and 'class="arithmatex">\\[' not in model
+    # and the site loads nothing from the network: no script, stylesheet or font from another host
+    for page in site.rglob("*.html"):
+        external = re.findall(r'<(?:script|link)[^>]+(?:src|href)="(?:https?:)?//[^"]+"', page.read_text("utf-8"))
+        assert not external, (page.relative_to(site), external[:3])
 
 
 def test_every_page_is_in_the_navigation():
@@ -228,8 +234,10 @@ def test_readme_quotes_no_timing_outside_the_block():
 
 
 def test_readme_test_command_is_the_ci_command():
-    ci = (ROOT / ".ci" / "run").read_text("utf-8").strip().splitlines()[-1]
-    assert ci in README.read_text("utf-8")
+    """.ci/run runs the README's test command (the line after its comment saying so)."""
+    lines = (ROOT / ".ci" / "run").read_text("utf-8").splitlines()
+    marker = next(i for i, line in enumerate(lines) if line.startswith("# The README's test command"))
+    assert lines[marker + 1].strip() in README.read_text("utf-8")
 
 
 def test_model_page_quotes_the_numbers_the_code_gives():
@@ -289,3 +297,25 @@ def test_figure_script_draws_the_model_figures(tmp_path):
     for name in ("frames", "model_curves"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
         assert (DOCS / f"{name}.png").is_file()
+
+
+def test_licence_and_citation_say_what_the_package_says():
+    """LICENSE is the MIT text pyproject names; CITATION.cff is valid CFF YAML of this version,
+    with the report it implements as a reference, and the README and the model page link it."""
+    import tomllib
+
+    import yaml
+
+    import flexarm
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text("utf-8"))["project"]
+    assert project["license"] == "MIT"
+    licence = (ROOT / "LICENSE").read_text("utf-8")
+    assert licence.startswith("MIT License") and "WITHOUT WARRANTY OF ANY KIND" in licence
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text("utf-8"))
+    assert cff["cff-version"] == "1.2.0" and cff["license"] == "MIT"
+    assert cff["version"] == cff["preferred-citation"]["version"] == flexarm.__version__
+    report = "http://urn.kb.se/resolve?urn=urn:nbn:se:liu:diva-88970"
+    assert [r["number"] for r in cff["references"] if r.get("url") == report] == ["LiTH-ISY-R-3020"]
+    for page in (README, DOCS / "model.md"):
+        assert report in page.read_text("utf-8"), page

@@ -4,24 +4,27 @@ Each format reads back into the same dataset (:func:`read_dataset`); docs/format
 describes the files.
 
 Every file is written to a temporary file beside its destination and renamed into place only
-when complete, so a failure or Ctrl-C never leaves a partial or damaged output.
+when complete, so a failure or Ctrl-C never leaves a partial or damaged output. A destination
+given as a symbolic link is the file it points to: that file is written, the link kept.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import glob
+import hashlib
+import io
 import json
 import os
-import tempfile
+import secrets
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from .errors import FlexarmError, InputFileError
+from .errors import FlexarmError, FlexarmWarning, InputFileError
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -35,7 +38,8 @@ Format = Literal["nc", "mat", "csv"]
 #: Output formats by file extension.
 FORMATS: dict[str, Format] = {".nc": "nc", ".mat": "mat", ".csv": "csv"}
 #: Dataset attributes recorded in every format.
-METADATA = ("scenario", "scenario_version", "path", "seed", "ts", "controller", "flexarm_version", "settings")
+METADATA = ("scenario", "scenario_version", "path", "seed", "ts", "controller", "flexarm_version", "platform",
+            "settings")
 
 
 def _file_name(target: str | os.PathLike) -> Path:
@@ -46,14 +50,22 @@ def _file_name(target: str | os.PathLike) -> Path:
 
 
 def check_destination(target: str | os.PathLike) -> Path:
-    """Refuse, before any work, an output whose directory is missing or not writable.
+    """Refuse, before any work, an output whose directory is missing or not writable; return
+    the file to write: ``target``, or the file a symbolic link ``target`` points to (written
+    in its place, the link kept). A ``.csv`` run file's metadata file (:func:`sidecar`) is
+    checked too.
 
     Raises
     ------
     InputFileError
-        Naming the file and what is wrong with its directory.
+        Naming the file and what is wrong with it or its directory.
     """
-    target = _file_name(target)
+    given = target = _file_name(target)
+    if target.is_symlink():
+        try:
+            target = target.resolve()
+        except (OSError, RuntimeError) as exc:  # RuntimeError: a loop of links (Python < 3.13)
+            raise InputFileError(f"{target}: cannot follow the symbolic link ({exc})") from None
     directory = target.parent
     if not directory.is_dir():
         raise InputFileError(f"{target}: cannot write, directory {directory} does not exist")
@@ -63,6 +75,8 @@ def check_destination(target: str | os.PathLike) -> Path:
         raise InputFileError(f"{target}: is a directory, not an output file")
     if target.exists() and not target.is_file():  # a device or a pipe: renaming onto it would replace it
         raise InputFileError(f"{target}: is not a regular file (a device, pipe or socket); give a file name")
+    if given.suffix.lower() == ".csv":  # beside the name given, where write_dataset puts it
+        check_destination(sidecar(given))
     return target
 
 
@@ -98,11 +112,12 @@ def check_directory(target: str | os.PathLike) -> Path:
 def atomic_path(target: str | os.PathLike, *, remove_stale: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` on success only.
 
-    The temporary file is ``.NAME.PID-RANDOM.part`` (RANDOM: the characters
-    :func:`tempfile.mkstemp` chooses); leftovers of processes that no longer
-    exist (killed while writing ``target``) are removed first (:func:`remove_stale_parts`),
-    unless ``remove_stale`` is false (a writer of many files into one directory, which cleans
-    it once: the search lists the whole directory).
+    The temporary file is ``.NAME.PID-RANDOM.part`` (RANDOM: 16 hexadecimal digits); leftovers
+    of processes that no longer exist (killed while writing ``target``) are removed first
+    (:func:`remove_stale_parts`), unless ``remove_stale`` is false (a writer of many files into
+    one directory, which cleans it once: the search lists the whole directory). Its name is
+    chosen before it is created, so that an exception at any point after its creation (a
+    signal, raised as one, arrives between any two lines) removes it.
 
     Raises
     ------
@@ -112,15 +127,12 @@ def atomic_path(target: str | os.PathLike, *, remove_stale: bool = True) -> Iter
     target = check_destination(target)
     if remove_stale:
         remove_stale_parts(target.parent, target.name)
+    tmp_path = target.with_name(f".{target.name}.{os.getpid()}-{secrets.token_hex(8)}{PART_SUFFIX}")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}-", suffix=PART_SUFFIX,
-                                   dir=target.parent)
-    except OSError as exc:
-        raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
-    tmp_path = Path(tmp)
-    try:
+        try:  # the usual mode of a new file: 0666 less the umask
+            os.close(os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except OSError as exc:
+            raise InputFileError(f"{target}: cannot write: {exc.strerror}") from None
         yield tmp_path
         os.replace(tmp_path, target)
     except BaseException:
@@ -164,13 +176,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-@functools.cache
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def format_for(path: str | os.PathLike, fmt: str | None = None) -> Format:
     """The output format: ``fmt`` if given, else from the file's extension."""
     if fmt is not None:
@@ -198,16 +203,26 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, fmt: str | None = Non
     path = Path(path)
     kind = format_for(path, fmt)
     if kind == "csv":
-        with atomic_path(path) as tmp, atomic_path(sidecar(path)) as tmp_meta:
+        # the CSV renamed into place first, its sidecar last: interrupted between the two, the
+        # new CSV is beside the old sidecar (or none), whose hash read_dataset then refuses
+        with atomic_path(sidecar(path)) as tmp_meta, atomic_path(path) as tmp:
             _write_csv(ds, tmp, tmp_meta, path.name)
         return path
     with atomic_path(path) as tmp:
-        (_write_nc if kind == "nc" else _write_mat)(ds, tmp)
+        try:
+            (_write_nc if kind == "nc" else _write_mat)(ds, tmp)
+        except RuntimeError as exc:  # netCDF4's "NetCDF: HDF error" where the system gave no cause
+            raise OSError(f"{path}: cannot write the {kind} file ({exc})") from exc
     return path
 
 
 def sidecar(path: str | os.PathLike) -> Path:
-    """The JSON file beside a CSV run file that holds its metadata and units: ``run.csv.json``."""
+    """The JSON file beside a CSV run file that holds its metadata and units: ``run.csv.json``.
+
+    It also records the CSV's number of data rows (``rows``) and the SHA-256 of its bytes
+    (``sha256``), which :func:`read_dataset` checks: a CSV cut short or changed, or a sidecar
+    of another run, is refused.
+    """
     path = Path(path)
     return path.with_name(path.name + ".json")
 
@@ -260,21 +275,49 @@ def _write_nc(ds: xr.Dataset, path: Path) -> None:
 
     Written directly rather than by ``Dataset.to_netcdf``, whose dask-scheduler probe imports
     dask.distributed on every write: 0.15 s of a 1.3 s ``flexarm run``.
+
+    Raises
+    ------
+    OSError
+        The system refused the writing (no space left, a quota, a file size limit): its own
+        error, as for the other formats (:func:`_raise_system_error`).
+    RuntimeError
+        netCDF4 failed otherwise.
     """
     import netCDF4
 
-    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
-        for dim, size in ds.sizes.items():
-            nc.createDimension(dim, size)
-        for name, var in ds.variables.items():
-            if var.dtype.kind in "OUS":
-                out = nc.createVariable(name, str, var.dims)
-                out[:] = np.asarray(var.values, dtype=object)
-            else:
-                out = nc.createVariable(name, var.dtype, var.dims)
-                out[:] = var.values
-            out.setncatts(var.attrs)
-        nc.setncatts(ds.attrs)
+    try:
+        with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+            for dim, size in ds.sizes.items():
+                nc.createDimension(dim, size)
+            for name, var in ds.variables.items():
+                if var.dtype.kind in "OUS":
+                    out = nc.createVariable(name, str, var.dims)
+                    out[:] = np.asarray(var.values, dtype=object)
+                else:
+                    out = nc.createVariable(name, var.dtype, var.dims)
+                    out[:] = var.values
+                out.setncatts(var.attrs)
+            nc.setncatts(ds.attrs)
+    except (RuntimeError, OSError):  # netCDF4's errors ("NetCDF: HDF error") name no cause
+        _raise_system_error(path, ds.nbytes)
+        raise
+
+
+def _raise_system_error(path: Path, nbytes: int) -> None:
+    """Raise the system's error behind a failed write of ``path``, if any: found by writing
+    ``nbytes`` (at least what the file needs) more to it with Python, which a full disk, a
+    quota or a file size limit refuse too, with their errno.
+
+    The HDF5 library reports every failed write as ``NetCDF: HDF error``, without the cause.
+    """
+    chunk = bytes(_PROBE_CHUNK)
+    with open(path, "ab") as fh:
+        fh.writelines(chunk for _ in range(0, max(nbytes, 1), _PROBE_CHUNK))
+
+
+#: Bytes written at a time by :func:`_raise_system_error` [bytes].
+_PROBE_CHUNK = 1 << 20
 
 
 def _write_mat(ds: xr.Dataset, path: Path) -> None:
@@ -294,16 +337,20 @@ def _write_mat(ds: xr.Dataset, path: Path) -> None:
 
 
 def _write_csv(ds: xr.Dataset, path: Path, meta: Path, name: str) -> None:
-    """The table (header first, one column per signal and label) and its JSON metadata file."""
+    """The table (header first, one column per signal and label) and its JSON metadata file,
+    which records the table's number of rows and the SHA-256 of its bytes (:func:`sidecar`)."""
     names = ["t", *_signals(ds)]
     header = [c for n in names for c in _columns(ds, n)]
     table = np.column_stack([ds[n].values.reshape(ds.sizes["t"], -1) for n in names])
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        np.savetxt(fh, table, delimiter=",", fmt="%.17g", header=",".join(header), comments="")
+    text = io.StringIO(newline="")
+    np.savetxt(text, table, delimiter=",", fmt="%.17g", header=",".join(header), comments="")
+    content = text.getvalue().encode("utf-8")
+    path.write_bytes(content)
     layout = _layout(ds)
     for n in names:
         layout["variables"][n]["columns"] = _columns(ds, n)
-    document = {"description": f"metadata of the flexarm run file {name} (docs/formats.md)", **layout}
+    document = {"description": f"metadata of the flexarm run file {name} (docs/formats.md)",
+                "rows": table.shape[0], "sha256": hashlib.sha256(content).hexdigest(), **layout}
     meta.write_text(json.dumps(document, indent=1) + "\n", encoding="utf-8")
 
 
@@ -364,9 +411,11 @@ def _read_csv(path: Path) -> xr.Dataset:
         layout = json.loads(meta.read_text("utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise InputFileError(f"{meta}: unreadable metadata file ({exc})") from None
-    with open(path, encoding="utf-8-sig") as fh:
-        header = fh.readline().strip().split(",")
-    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8-sig")
+    content = path.read_bytes()
+    _check_csv(path, meta, layout, content)
+    lines = content.decode("utf-8-sig").splitlines()
+    header = lines[0].strip().split(",") if lines else []
+    table = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
     data = {}
     for name, v in layout["variables"].items():
         missing = [c for c in v["columns"] if c not in header]
@@ -374,5 +423,23 @@ def _read_csv(path: Path) -> xr.Dataset:
             raise InputFileError(f"{path}: column(s) {', '.join(missing)} of {meta.name} missing from the header")
         data[name] = table[:, [header.index(c) for c in v["columns"]]]
         v.pop("columns")
-    layout.pop("description", None)
     return _from_layout(layout, data)
+
+
+def _check_csv(path: Path, meta: Path, layout: dict, content: bytes) -> None:
+    """Refuse a CSV whose row count or SHA-256 is not the one its metadata file records.
+
+    A metadata file without them (written by an earlier flexarm) cannot be checked: the CSV is
+    read with a :class:`~flexarm.errors.FlexarmWarning` (docs/formats.md).
+    """
+    if "sha256" not in layout:
+        warnings.warn(f"{meta}: records no row count and hash of {path.name} (written by an earlier flexarm), "
+                      "so the pair cannot be checked; write it again to add them", FlexarmWarning, stacklevel=4)
+        return
+    rows = max(len(content.splitlines()) - 1, 0)  # the lines after the header
+    if rows != layout.get("rows"):
+        raise InputFileError(f"{path}: has {rows} data rows where its metadata file {meta.name} records "
+                             f"{layout.get('rows')!r} (a CSV cut short or changed, or the metadata of another run)")
+    if hashlib.sha256(content).hexdigest() != layout["sha256"]:
+        raise InputFileError(f"{path}: its bytes do not match the SHA-256 that its metadata file {meta.name} "
+                             "records (a CSV changed after writing, or the metadata of another run)")
