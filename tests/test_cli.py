@@ -85,43 +85,12 @@ def test_run_netcdf(tmp_path, capsys, expected):
     assert [p.name for p in tmp_path.iterdir()] == ["r.nc"]  # no temporary left behind
 
 
-# -- run: the simulation in a forked process, beside the dataset's imports -----------------------
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the run forks on Linux only")
-@pytest.mark.parametrize("threads, debug, forked", [(1, (), 1), (2, (), 0), (1, ("--debug",), 0)],
-                         ids=["forked", "threads-running", "debug"])
-def test_run_forks_once_and_writes_the_same_file(tmp_path, capsys, expected, monkeypatch, threads, debug, forked):
-    """The run is computed in one forked process (none where a thread runs, which a fork would
-    not copy, nor with --debug), and the file read back is the in-process dataset, to the bit."""
-    forks = []
-    real_fork = os.fork
-    monkeypatch.setattr(os, "fork", lambda: forks.append(1) or real_fork())
-    monkeypatch.setattr(cli.threading, "active_count", lambda: threads)
+def test_run_writes_the_in_process_dataset(tmp_path, capsys, expected):
+    """The file read back is the dataset of the same run in this process, to the bit."""
     out = tmp_path / "r.nc"
-    status, stdout, err = run([*debug, *run_args(out)], capsys)
+    status, stdout, err = run(run_args(out), capsys)
     assert (status, err) == (0, "") and "tcp error: max" in stdout
-    assert len(forks) == forked
     xr.testing.assert_identical(flexarm.io.read_dataset(out), expected)
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the run forks on Linux only")
-def test_computed_aside_returns_raises_and_reports_a_lost_child(monkeypatch):
-    """What the forked process returns or raises comes back (an unexpected error with the
-    child's traceback as a note); a child that dies, or whose result does not pickle, is a
-    SimulationError."""
-    monkeypatch.setattr(cli.threading, "active_count", lambda: 1)  # forked even where other tests left threads
-    assert cli._computed_aside(lambda: {"x": np.arange(3.0)}, meanwhile=("json",))["x"].tolist() == [0.0, 1.0, 2.0]
-    with pytest.raises(flexarm.errors.PathError, match="^off the workspace$"):
-        cli._computed_aside(lambda: (_ for _ in ()).throw(flexarm.errors.PathError("off the workspace")),
-                            meanwhile=())
-    with pytest.raises(ZeroDivisionError) as info:
-        cli._computed_aside(lambda: 1 / 0, meanwhile=())
-    assert "in the simulation process" in "".join(info.value.__notes__)
-    with pytest.raises(flexarm.errors.SimulationError, match="ended without a result .signal SIGKILL"):
-        cli._computed_aside(lambda: os.kill(os.getpid(), signal.SIGKILL), meanwhile=())
-    with pytest.raises(flexarm.errors.SimulationError, match="ended without a result .exit status 1"):
-        cli._computed_aside(lambda: (lambda: None), meanwhile=())  # a result that does not pickle
 
 
 def test_run_mat(tmp_path, capsys, expected):
@@ -581,3 +550,41 @@ def test_a_null_character_in_a_file_name_is_one_line(tmp_path, monkeypatch, caps
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_file_name_the_terminal_cannot_encode_is_printed_escaped(tmp_path, monkeypatch):
+    """PYTHONIOENCODING=ascii and a non-ASCII --out: the run is written and reported (the name with a
+    backslash escape), exit 0, not a UnicodeEncodeError after the file is written; errors too."""
+    import io
+
+    out, err = (io.TextIOWrapper(io.BytesIO(), encoding="ascii") for _ in range(2))
+    monkeypatch.setattr(sys, "stdout", out)
+    monkeypatch.setattr(sys, "stderr", err)
+    dest = tmp_path / "r\u00e9sultat.nc"
+    assert cli.main(["run", "--scenario", "ideal", "--path", "A", "--out", str(dest)]) == 0
+    assert cli.main(["plot", str(tmp_path / "n\u00e9ant.nc"), "--out", str(tmp_path / "x.png")]) == 2
+    assert out.errors == err.errors == "strict"  # as they were, after the command
+    out.flush()
+    err.flush()
+    printed, errors = out.buffer.getvalue().decode("ascii"), err.buffer.getvalue().decode("ascii")
+    assert dest.exists() and f"-> {tmp_path}/r\\xe9sultat.nc" in printed
+    assert errors.startswith("flexarm plot: error: ") and "n\\xe9ant.nc" in errors and len(errors.splitlines()) == 1
+
+
+def test_every_error_and_warning_is_printed_on_one_line(monkeypatch, capsys):
+    """A message that quotes a multi-line one (a library's, a plugin's) still gives one line on stderr."""
+    import warnings
+
+    def info(args):
+        warnings.warn("a record\nwas damaged", flexarm.errors.FlexarmWarning, stacklevel=1)
+        raise flexarm.errors.StudyError("cannot read it (OSError: first\n  second\n)")
+
+    monkeypatch.setattr(cli, "_cmd_info", info)
+    assert cli.main(["info"]) == 2
+    assert capsys.readouterr().err == ("flexarm info: warning: a record | was damaged\n"
+                                       "flexarm info: error: cannot read it (OSError: first | second | )\n")
+
+
+def test_an_option_value_is_echoed_abbreviated(capsys):
+    """A refused option value of a megabyte is shown abbreviated, on one short line."""
+    assert cli.main(["run", "--scenario", "sim1", "--path", "A", "--out", "x.nc", "--ts", "x" * 1_000_000]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("flexarm run: error: argument --ts: 'xxx") and "..." in err and len(err) < 400

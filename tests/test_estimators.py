@@ -158,7 +158,7 @@ def test_bad_estimates_are_refused(sim1_a, user_module):
         run_estimator(lambda i: Estimate(P=i.P_ref, qa=np.zeros(4)), inp, "qa")
     with pytest.raises(EstimatorError, match="raised ZeroDivisionError"):
         run_estimator(lambda i: 1 / 0, inp, "broken")
-    with pytest.raises(EstimatorError, match="Estimate.P is not numeric"):
+    with pytest.raises(EstimatorError, match=r"Estimate.P is not real numbers: strings \[\['a', 'b'\], \['a', 'b'\], \['a', 'b'\], \['a', 'b'\], \.\.\.\]$"):
         run_estimator(lambda i: Estimate(P=[["a", "b"]] * i.n), inp, "text")
 
 
@@ -167,10 +167,10 @@ def test_a_complex_estimate_is_refused_not_cast(sim1_a):
     _, _, inp = sim1_a
     P = np.array(inp.P_ref, dtype=complex)
     P[5, 0] += 1e-3j
-    with pytest.raises(EstimatorError, match=r"'cplx': Estimate.P is complex"):
+    with pytest.raises(EstimatorError, match=r"'cplx': Estimate.P is not real numbers: complex numbers array"):
         run_estimator(lambda i: Estimate(P=P), inp, "cplx")
     cov = np.broadcast_to(np.eye(2, dtype=complex) * 1e-12, (inp.n, 2, 2))
-    with pytest.raises(EstimatorError, match="Estimate.P_cov is complex"):
+    with pytest.raises(EstimatorError, match="Estimate.P_cov is not real numbers: complex numbers"):
         run_estimator(lambda i: Estimate(P=i.P_ref, P_cov=cov), inp, "cplx")
 
 
@@ -329,11 +329,73 @@ def test_cli_score_writes_one_csv_row_per_seed(tmp_path, capsys):
     (["--paths", "A,E"], "unknown path 'E'"),
     (["--seeds", "3-1"], "descending"),
     (["--seed", "1", "--seeds", "1-2"], "not allowed with argument"),
+    (["--estimators", "motor,motor"], "estimators ['motor', 'motor']: 'motor' is repeated (each is scored once)"),
+    (["--estimators", "all,ekf"], "'ekf' is repeated"),
+    (["--scenarios", "sim1,sim2,sim1"], "scenarios ['sim1', 'sim2', 'sim1']: 'sim1' is repeated"),
+    (["--paths", "A,A"], "paths ['A', 'A']: 'A' is repeated"),
+    (["--seeds", "0-2,1"], "seeds '0-2,1': 1 is repeated"),
 ])
 def test_cli_score_refuses_bad_options(args, match, capsys):
     assert main(["score", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err, err
+
+
+def test_score_refuses_two_records_of_one_label(tmp_path):
+    """The table names a record by scenario, path name and seed: aliases of one scenario, one CSV file given
+    twice, or two CSV files of one name would be averaged as one; refused before anything runs."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for d in ("a", "b"):
+        (tmp_path / d / "short.csv").write_text("t,x,z\n0.1,1.30,0.80\n0.8,1.42,0.92\n")
+    one, other = str(tmp_path / "a" / "short.csv"), str(tmp_path / "b" / "short.csv")
+    for scenarios, paths_, words in ((["sim1", "sim1-v1"], "A", "scenario 'sim1-v1' on path 'A' and scenario 'sim1' on path 'A'"),
+                                     ("sim1", [one, other], "are both labelled sim1 on path short"),
+                                     ("sim1", [one, str(tmp_path / "a" / ".." / "a" / "short.csv")], "labelled sim1 on path short")):
+        with pytest.raises(EstimatorError, match=words):
+            flexarm.score(estimators="motor", scenarios=scenarios, paths=paths_)
+
+
+def test_score_of_a_run_refuses_repeats_and_a_truth_that_is_not_finite(tmp_path, capsys):
+    """score --run: a repeated estimator is refused as in score; a run whose true P holds NaN gives one
+    line naming the sample, not a table of "nan / nan" and exit 0; nor does a non-finite measurement."""
+    sc = flexarm.scenario("sim1", "A")
+    ds = flexarm.simulate(sc)
+    with pytest.raises(EstimatorError, match="'motor' is repeated"):
+        estimators.score_dataset(["motor", "motor"], ds, sc)
+    bad = ds.copy(deep=True)
+    bad["P"][12, 1] = np.nan
+    with pytest.raises(EstimatorError, match=r"^the run's true tcp position P is not finite at sample 12 \(t = 0.0120 s\)"):
+        estimators.score_dataset(["motor"], bad, sc)
+    bad = ds.copy(deep=True)
+    bad["acc_meas"][40, 0] = np.inf
+    with pytest.raises(EstimatorError, match=r"dataset's acc_meas is not finite at sample 40"):
+        estimators.score_dataset(["motor"], bad, sc)
+    run = tmp_path / "nan.nc"
+    bad = ds.copy(deep=True)
+    bad["P"][3, 0] = np.nan
+    flexarm.io.write_dataset(bad, run)
+    capsys.readouterr()
+    assert main(["score", "--run", str(run), "--estimators", "motor"]) == 2
+    out, err = capsys.readouterr()
+    assert "nan" not in out and err == ("flexarm score: error: the run's true tcp position P is not finite at "
+                                        "sample 3 (t = 0.0030 s): there is no truth to score against\n")
+
+
+def test_estimates_are_real_numbers_not_coerced(sim1_a):
+    """Booleans, strings of digits, objects whose __array__ raises: refused with one line (siblings of the torque check)."""
+    _, _, inp = sim1_a
+
+    class BadArray:
+        def __array__(self, dtype=None, copy=None):
+            raise RuntimeError("no\narray")
+
+    for value, match in ((np.ones((inp.n, 2), dtype=bool), r"not real numbers: booleans array\(\[\[ True"),
+                         ([["1", "2"]] * inp.n, r"not real numbers: strings \[\['1', '2'\], "),
+                         (BadArray(), r"not real numbers: BadArray, which is not numbers \(RuntimeError: no \| array\)")):
+        with pytest.raises(EstimatorError, match=match) as info:
+            run_estimator(lambda i, v=value: Estimate(P=v), inp, "odd")
+        assert "\n" not in str(info.value)
 
 
 def test_score_help_lists_every_built_in(capsys):

@@ -34,6 +34,8 @@ def sine(f, n=4000):
     (dict(cutoff=-1.0), "cutoff = -1.0 Hz"), (dict(cutoff=float("nan")), "finite"),
     (dict(order=0), "order = 0"), (dict(order=2.0), "order = 2.0"), (dict(inverse="lifted"), "inverse = 'lifted'"),
     (dict(gain="0.5"), "must be a finite number"),
+    (dict(gain=10**400), "LearningLaw.gain = 1000.*: must be a number within a float's range"),
+    (dict(cutoff=[20.0] * 1_000_000), r"^LearningLaw.cutoff = \[20.0, 20.0, 20.0, 20.0, \.\.\.\]: must be a finite number$"),
 ])
 def test_law_validation(bad, match):
     with pytest.raises(ParameterError, match=match):
@@ -53,6 +55,19 @@ def test_q_filter_is_zero_phase_with_half_power_at_the_cutoff():
             np.testing.assert_allclose(y[mid], gain * x[mid], atol=2e-3)
     with pytest.raises(ParameterError, match="below the Nyquist frequency 500 Hz"):
         LearningLaw(cutoff=600.0).q_filter(np.zeros((10, 2)), TS)
+
+
+@pytest.mark.filterwarnings("error")
+def test_q_filter_refuses_a_cutoff_too_low_to_filter():
+    """A cutoff whose filter has lost its digits (gain at 0 Hz not 1) is one line, not a LinAlgError or a
+    filter that amplifies; the range depends on the order and the sample rate."""
+    x = np.ones((500, 2))
+    for law in (LearningLaw(cutoff=1e-300), LearningLaw(cutoff=0.01, order=2), LearningLaw(cutoff=20.0, order=8)):
+        with pytest.raises(ParameterError, match=rf"^LearningLaw.cutoff = {law.cutoff:g} Hz: too low for a Q filter "
+                                                 rf"of order {law.order} at Ts = 0.001 s \(its gain at 0 Hz is .*, not 1"):
+            law.q_filter(x, TS)
+    for law in (LearningLaw(cutoff=0.1, order=2), LearningLaw(cutoff=10.0, order=4), LearningLaw(cutoff=400.0, order=8)):
+        np.testing.assert_allclose(law.q_filter(x, TS), 1.0, rtol=0, atol=1e-6)  # accepted: a constant passes
 
 
 def test_update_maps_a_tcp_error_to_the_arm_angles():
@@ -143,7 +158,11 @@ def test_corrections_are_added_to_the_references():
     (dict(qm_ref=np.zeros(5)), r"shape \(5,\): must be \(n, 2\)"),
     (dict(qm_ref=np.zeros((5, 2)), tau_ffw=np.zeros((4, 2))), r"qm_ref has shape \(5, 2\) but tau_ffw \(4, 2\)"),
     (dict(tau_ffw=[[0.0, 1.0], [np.nan, 0.0]]), "tau_ffw is not finite at sample 1"),
-    (dict(qm_ref="abc"), "must be an array of numbers"),
+    (dict(qm_ref="abc"), "must be an array of real numbers, shape \\(n, 2\\); got strings 'abc'"),
+    (dict(qm_ref=[["1", "2"]]), "got strings \\[\\['1', '2'\\]\\]"),
+    (dict(tau_ffw=[[True, False]]), "got booleans"),
+    (dict(tau_ffw=[[1j, 0.0]]), "got complex numbers"),
+    (dict(tau_ffw=[[10**400, 0]]), "got a number too large for a float"),
 ])
 def test_bad_corrections(kwargs, match):
     with pytest.raises(ParameterError, match=match):

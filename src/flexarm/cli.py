@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, SimulationError
+from .errors import FlexarmError, FlexarmWarning, one_line, shown
 from .scenarios import MAX_SEED
 
 if TYPE_CHECKING:
@@ -37,7 +37,7 @@ def _integer(minimum: int, maximum: int | None = None):  # noqa: ANN202
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({accepted})") from None
+            raise argparse.ArgumentTypeError(f"{shown(text)} is not an integer ({accepted})") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{value} is less than {minimum} ({accepted})")
         if maximum is not None and value > maximum:
@@ -59,7 +59,7 @@ def _ranges(text: str) -> dict[str, float]:
                 raise ValueError
             out[name.strip()] = float(value)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{item!r} is not NAME=NUMBER (e.g. k_low=0.2)") from None
+            raise argparse.ArgumentTypeError(f"{shown(item)} is not NAME=NUMBER (e.g. k_low=0.2)") from None
     return out
 
 
@@ -67,7 +67,7 @@ def _positive_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        raise argparse.ArgumentTypeError(f"{shown(text)} is not a number") from None
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
     return value
@@ -112,9 +112,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         figure_format(args.plot)
         check_destination(args.plot)
     sc = _scenario_from_args(args)
-    # a controller is loaded before anything runs
-    rec = _computed_aside(lambda: record(sc, controller=args.controller), fork=not args.debug,
-                          meanwhile=("flexarm.dataset",) + (("flexarm.plotting",) if args.plot is not None else ()))
+    rec = record(sc, controller=args.controller)
     from .dataset import to_dataset
 
     ds = to_dataset(rec)
@@ -130,76 +128,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         run_plot(ds, out=args.plot)
         print(f"plot -> {args.plot}")
     return 0
-
-
-def _computed_aside(compute: Callable[[], object], *, meanwhile: Sequence[str], fork: bool = True) -> object:
-    """``compute()``, in a process forked for it while this one imports the modules ``meanwhile``.
-
-    A run's two halves import different packages: its simulation needs numba's target (half a
-    second: its typing and lowering registries, scipy.linalg for its BLAS check) and the
-    kernels, its dataset and file need xarray and pandas (half a second). Imports hold the GIL,
-    so threads would take turns; two processes take both halves at once, and the run is what
-    the child sends back (pickled: its record, about 1 MB). Its errors come back the same way and
-    are raised here, so the command reports them as always; a signal (Ctrl-C, SIGTERM) reaches
-    both, and this process stops the child on its way out. The child computes exactly what
-    this process would (the same code on a copy of it), so the results are the same, to the
-    bit. Without ``fork`` (``--debug``: tracebacks from where the error is raised), on other
-    systems than Linux (where forking a process with NumPy loaded is not safe), or with threads
-    running (a fork copies no thread), one after the other here.
-    """
-    import importlib
-
-    if not fork or not sys.platform.startswith("linux") or threading.active_count() > 1:
-        for name in meanwhile:
-            importlib.import_module(name)
-        return compute()
-    import pickle
-
-    sys.stdout.flush()  # the child must not print this process's buffered output again
-    sys.stderr.flush()
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: compute, send, leave without unwinding this process's stack
-        status = 1
-        try:
-            os.close(read)
-            try:
-                result = (True, compute())
-            except Exception as exc:  # noqa: BLE001 (sent to the parent, which raises it)
-                if not isinstance(exc, FlexarmError):
-                    import traceback
-
-                    exc.add_note(f"in the simulation process:\n{traceback.format_exc()}")
-                result = (False, exc)
-            with os.fdopen(write, "wb") as pipe:
-                pickle.dump(result, pipe, protocol=pickle.HIGHEST_PROTOCOL)
-            status = 0
-        except BaseException:  # noqa: BLE001, S110 (a signal, or a result that does not pickle: the parent reports)
-            pass
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(status)
-    os.close(write)
-    with os.fdopen(read, "rb") as pipe:
-        try:
-            for name in meanwhile:
-                importlib.import_module(name)
-            data = pipe.read()
-            _, status = os.waitpid(pid, 0)
-        except BaseException:  # interrupted here (Ctrl-C, SIGTERM): stop the child too
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-            raise
-    if os.waitstatus_to_exitcode(status) != 0:  # killed, or its result did not pickle: nothing complete sent
-        why = (f"signal {signal.Signals(os.WTERMSIG(status)).name}" if os.WIFSIGNALED(status)
-               else f"exit status {os.waitstatus_to_exitcode(status)}")
-        raise SimulationError(f"the simulation process ended without a result ({why})")
-    ok, value = pickle.loads(data)
-    if not ok:
-        raise value
-    return value
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
@@ -681,7 +609,7 @@ def _handlers(command: str) -> Iterator[None]:
     """SIGTERM and SIGHUP handled like Ctrl-C; flexarm's warnings printed as one line each."""
     def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001, ANN202
         if issubclass(category, FlexarmWarning):
-            print(f"flexarm {command}: warning: {message}", file=sys.stderr)
+            print(f"flexarm {command}: warning: {one_line(str(message))}", file=sys.stderr)
         else:
             default(message, category, filename, lineno, file, line)
 
@@ -744,6 +672,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     (``flexarm ilc`` keeps complete outputs of the iterations done).
     """
     argv = sys.argv[1:] if argv is None else list(argv)
+    with _printable():
+        return _main(argv)
+
+
+@contextlib.contextmanager
+def _printable() -> Iterator[None]:
+    """stdout and stderr print any text: what their encoding cannot hold (a non-ASCII file name
+    under PYTHONIOENCODING=ascii or a C locale) as backslash escapes, not a UnicodeEncodeError
+    after the work is done; their previous setting back afterwards."""
+    previous = []
+    for stream in (sys.stdout, sys.stderr):
+        errors = getattr(stream, "errors", None)
+        if callable(getattr(stream, "reconfigure", None)) and errors in ("strict", None):
+            with contextlib.suppress(Exception):  # a stream that cannot change: left as it is
+                stream.reconfigure(errors="backslashreplace")
+                previous.append((stream, errors or "strict"))
+    try:
+        yield
+    finally:
+        for stream, errors in previous:
+            with contextlib.suppress(Exception):
+                stream.reconfigure(errors=errors)
+
+
+def _main(argv: list[str]) -> int:
     parser = _parser(_command(argv))
     try:
         args = parser.parse_args(argv)
@@ -755,7 +708,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FlexarmError as exc:
         if args.debug:
             raise
-        print(f"flexarm {args.command}: error: {exc}", file=sys.stderr)
+        print(f"flexarm {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_status
     except KeyboardInterrupt as exc:
         if args.debug:
@@ -768,7 +721,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, MemoryError) as exc:  # the system refused: disk full, a file removed meanwhile, ...
         if args.debug or isinstance(exc, BrokenPipeError):  # the reader went away: entry() stops quietly
             raise
-        what = "out of memory" if isinstance(exc, MemoryError) else str(exc)
+        what = "out of memory" if isinstance(exc, MemoryError) else one_line(str(exc))
         print(f"flexarm {args.command}: error: {what}", file=sys.stderr)
         return 1
 

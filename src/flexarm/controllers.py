@@ -36,8 +36,8 @@ from numpy.typing import ArrayLike
 
 from . import plugins
 from .corrections import Corrections
-from .errors import ControllerError
-from .parameters import ControllerParameters, RobotParameters
+from .errors import ControllerError, FlexarmError
+from .parameters import ControllerParameters, RobotParameters, real_values
 
 __all__ = [
     "Controller",
@@ -243,31 +243,35 @@ def check_torque(value: object, who: str | Callable[[], str]) -> np.ndarray:
     """A controller's output as a float array of shape (2,) with finite values.
 
     ``who`` names the controller and the sample for the message (a string, or a function
-    returning one, called only when the output is refused).
+    returning one, called only when the output is refused). Accepted: real numbers (integers
+    or floats, Python's or NumPy's); refused, never coerced: strings, booleans, complex
+    numbers (whose imaginary part would be lost), objects that are not numbers.
 
     Raises
     ------
     ControllerError
-        Not numbers, a shape other than (2,), or a value that is not finite.
+        Not real numbers, a shape other than (2,), or a value that is not finite (or too large
+        for a float).
     """
     if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (2,):
         tau = value
     else:
-        try:
-            if value is None:
-                raise TypeError
-            tau = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ControllerError(
-                f"{_text(who)} returned {type(value).__name__}, expected 2 motor torques [N m]"
-            ) from None
-        if tau.shape != (2,):
-            raise ControllerError(
-                f"{_text(who)} returned shape {tau.shape}, expected (2,): one motor torque per joint [N m]"
-            )
+        tau = _real_pair(value, who)
     if not (math.isfinite(tau[0]) and math.isfinite(tau[1])):
         raise ControllerError(f"{_text(who)} returned a non-finite torque [{float(tau[0])!r}, {float(tau[1])!r}] N m")
     return tau
+
+
+def _real_pair(value: object, who: str | Callable[[], str], expected: str = "2 motor torques [N m]", *,
+               verb: str = "returned", error: type[FlexarmError] = ControllerError) -> np.ndarray:
+    """``value`` as two float64 numbers (any real numeric type), or ``error``: "{who} {verb} ...; expected {expected}"."""
+    try:
+        a = real_values(value)
+    except TypeError as exc:
+        raise error(f"{_text(who)} {verb} {exc}; expected {expected} as real numbers") from None
+    if a.shape != (2,):
+        raise error(f"{_text(who)} {verb} shape {a.shape}; expected {expected} as real numbers, shape (2,): one per joint")
+    return a
 
 
 def _text(who: str | Callable[[], str]) -> str:

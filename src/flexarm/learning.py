@@ -50,14 +50,14 @@ import numpy as np
 
 from . import estimators, kinematics, simulation
 from .corrections import Corrections
-from .errors import FlexarmError, ParameterError
+from .errors import FlexarmError, ParameterError, shown
 from .feedforward import FeedForward, feedforward
-from .parameters import RobotParameters
+from .parameters import RobotParameters, real_number
 from .paths import PathSample
 from .scenarios import Scenario
 
-__all__ = ["ilc", "LearningLaw", "IlcResult", "corrections_for", "iteration_seed", "TRUTH", "TRUTH_LABEL", "COLUMNS",
-           "MAX_ITERATIONS"]
+__all__ = ["ilc", "LearningLaw", "Q_DC_TOLERANCE", "IlcResult", "corrections_for", "iteration_seed", "TRUTH", "TRUTH_LABEL",
+           "COLUMNS", "MAX_ITERATIONS"]
 
 #: The estimator name that learns from the simulated true tcp position (a comparison only).
 TRUTH = "truth"
@@ -72,6 +72,14 @@ COLUMNS = ("iteration", "seed", "estimator", "est_rms_mm", "est_max_mm", "true_r
 MAX_ITERATIONS = 1000
 #: Derivatives of the arm-reference correction the feed-forward needs (docs/model.md section 7).
 _ORDER = 4
+
+
+#: How far the Q filter's gain at 0 Hz may be from 1: a Butterworth filter in transfer-function
+#: form loses its digits as its cutoff falls towards 0 Hz (below about 7.6e-5 of the Nyquist
+#: frequency at order 2, 0.0093 at order 4, 0.071 at order 8; measured 2026-12-24), and at
+#: 1e-300 Hz scipy's filtfilt failed with a LinAlgError. The default law (order 2, 20 Hz at 1 ms)
+#: is off by 3e-16.
+Q_DC_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -103,25 +111,28 @@ class LearningLaw:
     def __post_init__(self) -> None:
         for name in ("gain", "cutoff"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise ParameterError(f"LearningLaw.{name} = {v!r}: must be a finite number")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(real_number(v, f"LearningLaw.{name}")):
+                raise ParameterError(f"LearningLaw.{name} = {shown(v)}: must be a finite number")
             object.__setattr__(self, name, float(v))
         if not 0.0 < self.gain <= 1.0:
-            raise ParameterError(f"LearningLaw.gain = {self.gain!r}: must be in (0, 1]")
+            raise ParameterError(f"LearningLaw.gain = {shown(self.gain)}: must be in (0, 1]")
         if not self.cutoff > 0.0:
-            raise ParameterError(f"LearningLaw.cutoff = {self.cutoff!r} Hz: must be > 0")
+            raise ParameterError(f"LearningLaw.cutoff = {shown(self.cutoff)} Hz: must be > 0")
         if isinstance(self.order, bool) or not isinstance(self.order, int) or not 1 <= self.order <= 8:
-            raise ParameterError(f"LearningLaw.order = {self.order!r}: must be an integer in 1..8")
+            raise ParameterError(f"LearningLaw.order = {shown(self.order)}: must be an integer in 1..8")
         if self.inverse not in ("feedforward", "gear"):
-            raise ParameterError(f"LearningLaw.inverse = {self.inverse!r}: must be 'feedforward' or 'gear'")
+            raise ParameterError(f"LearningLaw.inverse = {shown(self.inverse)}: must be 'feedforward' or 'gear'")
 
     def q_filter(self, x: np.ndarray, ts: float) -> np.ndarray:
         """The zero-phase Q filter along time (axis 0) of samples ``ts`` apart [s].
 
+        The cutoff must lie below the Nyquist frequency ``1 / (2 ts)`` and high enough that the
+        filter's gain at 0 Hz, ``sum(b) / sum(a)``, is 1 within :data:`Q_DC_TOLERANCE`.
+
         Raises
         ------
         ParameterError
-            The cutoff is not below the Nyquist frequency ``1 / (2 ts)``.
+            The cutoff is outside that range.
         """
         nyquist = 0.5 / ts
         if not self.cutoff < nyquist:
@@ -129,6 +140,14 @@ class LearningLaw:
         from scipy import signal  # imported here: scipy.signal takes longer to import than flexarm
 
         b, a = signal.butter(self.order, self.cutoff, fs=1.0 / ts)
+        with np.errstate(all="ignore"):  # a cutoff of 1e-300 Hz: b is zero, the gain 0 or nan
+            dc = float(np.sum(b) / np.sum(a))
+        if not abs(dc - 1.0) <= Q_DC_TOLERANCE:
+            raise ParameterError(
+                f"LearningLaw.cutoff = {self.cutoff:g} Hz: too low for a Q filter of order {self.order} at Ts = {ts:g} s "
+                f"(its gain at 0 Hz is {dc:.6g}, not 1 within {Q_DC_TOLERANCE:g}: the filter's coefficients lose their "
+                "digits); raise the cutoff or lower the order"
+            )
         return signal.filtfilt(b, a, x, axis=0)
 
     def update(self, a: np.ndarray, P_ref: np.ndarray, P_hat: np.ndarray, J: np.ndarray, ts: float) -> np.ndarray:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
 from dataclasses import dataclass, field
 from functools import cache
@@ -25,9 +26,9 @@ from typing import Any, Callable, ClassVar, Self
 
 import numpy as np
 
-from .errors import InputFileError, ParameterError
+from .errors import FlexarmError, InputFileError, ParameterError, describe, shown
 
-__all__ = ["RobotParameters", "ControllerParameters", "load_parameters"]
+__all__ = ["RobotParameters", "ControllerParameters", "load_parameters", "MAX_TOML_DEPTH", "real_number", "real_values"]
 
 Pair = tuple[float, float]
 
@@ -72,9 +73,9 @@ class _ParameterSet:
             for i, v in enumerate(values):
                 label = f"{where}.{f.name}" + (f"[joint {i + 1}]" if per_joint else "")
                 if not math.isfinite(v):
-                    raise ParameterError(f"{label} = {v!r}: must be finite")
+                    raise ParameterError(f"{label} = {shown(v)}: must be finite")
                 if not predicate(v):
-                    raise ParameterError(f"{label} = {v!r}: must be {text}")
+                    raise ParameterError(f"{label} = {shown(v)}: must be {text}")
         self._check_relations()
 
     def _check_relations(self) -> None:
@@ -149,17 +150,73 @@ class _ParameterSet:
         return [(f.name, f.metadata["unit"], f.metadata["doc"]) for f in dataclasses.fields(cls)]
 
 
+def real_number(value: Any, label: str, error: type[FlexarmError] = ParameterError) -> float:
+    """``value`` as a float if it is a real number (an int or float, Python's or NumPy's).
+
+    Refused, never converted: booleans, strings (``"1.5"``), complex numbers, other objects, and
+    integers too large for a float (``10**400``).
+
+    Raises
+    ------
+    error
+        ``"{label} = {value}: must be a number"`` (the value abbreviated).
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise error(f"{label} = {shown(value)}: must be a number")
+    try:
+        return float(value)
+    except (OverflowError, TypeError, ValueError):
+        raise error(f"{label} = {shown(value)}: must be a number within a float's range") from None
+
+
+_FLOAT64 = np.dtype(np.float64)
+
+
+def real_values(value: Any) -> np.ndarray:
+    """``value`` as a float64 array (any shape) if every element is a real number.
+
+    Integers and floats of any width (Python's, NumPy's, integers beyond 64 bits that fit a
+    float) are accepted; a float beyond float64's range becomes inf (for the caller's finiteness
+    check). Refused, never converted: booleans, strings, complex numbers (NumPy would drop the
+    imaginary part with only a warning), other objects, and what ``np.asarray`` itself fails on.
+
+    Raises
+    ------
+    TypeError
+        Saying what ``value`` is instead, abbreviated, for the caller's message (e.g.
+        ``"strings ['1', '2']"``, ``"a number too large for a float: [1000...0, 0]"``).
+    """
+    try:
+        a = np.asarray(value)  # no dtype: what the values are, not what they can be forced into
+    except Exception as exc:  # noqa: BLE001 (a ragged list, an __array__ that raises, ...)
+        raise TypeError(f"{type(value).__name__}, which is not numbers ({describe(exc)})") from None
+    dtype = a.dtype
+    if dtype.kind in "iuf" and dtype.itemsize <= 8:  # the common case, first (a controller's list, per sample)
+        return a if dtype is _FLOAT64 else np.asarray(a, dtype=np.float64)
+    if a.dtype.kind == "O" and a.size and all(isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+                                              for v in a.flat):
+        try:  # Python integers beyond 64 bits, fractions: real numbers all the same
+            a = a.astype(float)
+        except OverflowError:
+            raise TypeError(f"a number too large for a float: {shown(value)}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise TypeError(f"{shown(value)}, which is not numbers ({describe(exc)})") from None
+    if a.dtype.kind not in "iuf":
+        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(a.dtype.kind)
+        raise TypeError(f"{kind} {shown(value)}" if kind else f"{type(value).__name__} {shown(value)}")
+    with np.errstate(over="ignore"):  # a float128 beyond float64's range: inf, refused as not finite
+        return a.astype(np.float64, copy=False)
+
+
 def _coerce(where: str, name: str, value: Any, per_joint: bool) -> float | Pair:
     def number(v: Any, label: str) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ParameterError(f"{label} = {v!r}: must be a number")
-        return float(v)
+        return real_number(v, label)
 
     if not per_joint:
         return number(value, f"{where}.{name}")
     if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
         raise ParameterError(
-            f"{where}.{name} = {value!r}: must be a pair [joint 1, joint 2] of numbers"
+            f"{where}.{name} = {shown(value)}: must be a pair [joint 1, joint 2] of numbers"
         )
     return (number(value[0], f"{where}.{name}[joint 1]"), number(value[1], f"{where}.{name}[joint 2]"))
 
@@ -235,12 +292,46 @@ def read_text_file(path: str | Path, what: str) -> str:
         raise InputFileError(f"{str(path)!r}: {what} name cannot contain a null character") from None
 
 
+#: Deepest nesting of tables and arrays accepted in a TOML input file, the document counted.
+#: flexarm's files nest 4 deep at most (a scenario file's [path] table, its list of points, each
+#: a pair); Python's TOML parser recurses per level, and a file nested thousands deep made it
+#: fail with a RecursionError.
+MAX_TOML_DEPTH = 16
+
+
 def parse_toml(text: str, where: str) -> dict[str, Any]:
-    """TOML text as a dict, or an :class:`InputFileError` starting with ``where`` (with line and column)."""
+    """TOML text as a dict, or an :class:`InputFileError` starting with ``where`` (with line and column).
+
+    Nested more than :data:`MAX_TOML_DEPTH` deep (tables and arrays) is refused too.
+    """
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:  # thousands deep: the parser's own recursion
+        data = None
+    return check_nesting(data, where)
+
+
+def check_nesting(data: Any, where: str) -> Any:
+    """``data`` (parsed TOML or JSON: dicts and lists) if nested at most :data:`MAX_TOML_DEPTH` deep.
+
+    ``data = None`` stands for a parser that ran out of recursion (nested thousands deep).
+
+    Raises
+    ------
+    InputFileError
+        Nested deeper, naming ``where``.
+    """
+    too_deep, level, depth = data is None, [data], 1
+    while level and not too_deep:  # breadth first, without recursion; data itself is depth 1
+        level = [v for c in level for v in (c.values() if isinstance(c, dict) else c) if isinstance(v, (dict, list))]
+        depth += 1
+        too_deep = bool(level) and depth > MAX_TOML_DEPTH
+    if too_deep:
+        raise InputFileError(f"{where}: tables or arrays nested more than MAX_TOML_DEPTH = {MAX_TOML_DEPTH} "
+                             "deep; a flexarm file nests 4 deep at most")
+    return data
 
 
 def _read_toml(text: str, where: str) -> dict[str, Any]:

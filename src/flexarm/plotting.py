@@ -36,7 +36,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from . import kinematics, paths
-from .errors import InputFileError, ParameterError
+from .errors import InputFileError, ParameterError, describe, shown
 from .io import atomic_path
 from .metrics import MM_PER_M, summary, tcp_error
 from .parameters import RobotParameters
@@ -115,12 +115,20 @@ def animation_format(out: str | os.PathLike) -> str:
 
 
 def _require(ds: xr.Dataset, names: tuple[str, ...], what: str) -> None:
+    """The run signals ``names`` present and finite (a run that diverged has no file: a damaged one)."""
     missing = [n for n in names if n not in ds.data_vars]
     if missing:
         raise InputFileError(
             f"{what} needs the run signals {', '.join(names)}; this dataset lacks {', '.join(missing)} "
             "(is it a flexarm run?)"
         )
+    for name in names:
+        values = np.asarray(ds[name].transpose("t", ...).values)
+        bad = ~np.isfinite(values).reshape(values.shape[0], -1).all(axis=1) if values.ndim else ~np.isfinite(values)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise InputFileError(f"{what}: the run's {name} is not finite at sample {k} "
+                                 f"(t = {float(ds['t'].values[k]):.4f} s); nothing drawn")
 
 
 def robot_parameters(ds: xr.Dataset) -> RobotParameters:
@@ -131,8 +139,8 @@ def robot_parameters(ds: xr.Dataset) -> RobotParameters:
     try:
         d = json.loads(text)["robot"]
         return RobotParameters(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
-    except (ValueError, KeyError, TypeError) as exc:
-        raise InputFileError(f"run attribute 'settings': no usable robot parameters ({exc})") from None
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:  # RecursionError: JSON nested thousands deep
+        raise InputFileError(f"run attribute 'settings': no usable robot parameters ({describe(exc)})") from None
 
 
 @dataclass(frozen=True)
@@ -492,10 +500,10 @@ def arm_animation(ds: xr.Dataset, *, out: str | os.PathLike, exaggerate: float =
     """
     animation_format(out)
     if not (isinstance(exaggerate, (int, float)) and math.isfinite(exaggerate) and exaggerate >= 0):
-        raise ParameterError(f"exaggerate = {exaggerate!r}: must be a finite number >= 0")
+        raise ParameterError(f"exaggerate = {shown(exaggerate)}: must be a finite number >= 0")
     for name, v in (("fps", fps), ("stride", stride)):
         if v is not None and not (isinstance(v, (int, np.integer)) and v > 0):
-            raise ParameterError(f"{name} = {v!r}: must be an integer > 0")
+            raise ParameterError(f"{name} = {shown(v)}: must be an integer > 0")
     _require(ds, _ARM_SIGNALS, "arm_animation")
     pose = arm_pose(ds, exaggerate=exaggerate)
     ts = float(ds.attrs.get("ts", pose.t[1] - pose.t[0] if pose.t.size > 1 else 1e-3))

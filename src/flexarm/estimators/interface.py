@@ -10,8 +10,8 @@ import numpy as np
 
 from ..accelerometer import Mounting
 from ..effects import MeasurementNoise
-from ..errors import EstimatorError
-from ..parameters import ControllerParameters, RobotParameters
+from ..errors import EstimatorError, shown
+from ..parameters import ControllerParameters, RobotParameters, real_values
 
 __all__ = ["EstimatorInput", "Estimate", "Estimator", "estimator_input", "check_estimate"]
 
@@ -124,7 +124,7 @@ def estimator_input(ds, sc) -> EstimatorInput:  # noqa: ANN001 (xarray.Dataset, 
     for key, want in (("scenario", sc.name), ("path", sc.path.name), ("seed", sc.seed)):
         got = ds.attrs.get(key)
         if got != want:
-            raise EstimatorError(f"dataset has {key} = {got!r} but the scenario has {want!r}")
+            raise EstimatorError(f"dataset has {key} = {shown(got)} but the scenario has {shown(want)}")
     model = sc.complexity.apply(sc.ffw_robot)  # the controller's model, as simulate builds it
     sample = sc.path.sample(model, sc.ts, limits=sc.limits)
     n = sample.t.size
@@ -132,7 +132,12 @@ def estimator_input(ds, sc) -> EstimatorInput:  # noqa: ANN001 (xarray.Dataset, 
         raise EstimatorError(f"dataset has {ds.sizes.get('t')} samples, the scenario {n}")
 
     def signal(name: str) -> np.ndarray:
-        return _frozen(ds[name].transpose("t", ...).values, (n, 2))
+        values = ds[name].transpose("t", ...).values
+        bad = ~np.isfinite(values).reshape(values.shape[0], -1).all(axis=1)
+        if bad.any():  # a damaged or edited run: no estimator can say what it would have seen
+            k = int(np.argmax(bad))
+            raise EstimatorError(f"dataset's {name} is not finite at sample {k} (t = {k * sc.ts:.4f} s)")
+        return _frozen(values, (n, 2))
 
     return EstimatorInput(
         t=_frozen(ds["t"].values, (n,)),
@@ -193,17 +198,11 @@ def check_estimate(est: object, n: int, name: str = "estimator") -> Estimate:
 
 
 def _real_array(value: object, what: str) -> np.ndarray:
-    """``value`` as a float array; a complex or non-numeric one is an :class:`EstimatorError`."""
+    """``value`` as a float array; anything but real numbers (complex, booleans, strings) is an :class:`EstimatorError`."""
     try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        raise EstimatorError(f"{what} is not numeric ({type(value).__name__})") from None
-    if np.iscomplexobj(arr):
-        raise EstimatorError(f"{what} is complex (dtype {arr.dtype}): an estimate must be real")
-    try:
-        return np.asarray(arr, dtype=float)
-    except (TypeError, ValueError):
-        raise EstimatorError(f"{what} is not numeric (dtype {arr.dtype})") from None
+        return real_values(value)
+    except TypeError as exc:
+        raise EstimatorError(f"{what} is not real numbers: {exc}") from None
 
 
 def _check_covariance(cov: np.ndarray, what: str) -> None:
