@@ -4,6 +4,7 @@ plant interface, the checks of their arguments and the check that they are as ne
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -418,6 +419,10 @@ def test_a_changed_callee_is_refused_until_rebuilt_then_changes_the_caller(tmp_p
     source = plant_c.read_text()
     assert source.count("double m11 = a - 2.0 * b * s2;") == 1
     plant_c.write_text(source.replace("double m11 = a - 2.0 * b * s2;", "double m11 = a - 2.5 * b * s2;"))
+    # dated clearly after the build: the distutils of older setuptools compares whole seconds, and
+    # an edit within the build's second would be taken for up to date (the check below still refuses)
+    built = max(f.stat().st_mtime for f in (tree / "src" / "flexarm").glob("_native*"))
+    os.utime(plant_c, (built + 2.0, built + 2.0))
     stale = _closed_loop(tree)
     assert stale.returncode != 0, stale.stdout
     assert stale.stderr.splitlines()[-1] == (

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from flexarm import cli, paths
+from flexarm import cli, parameters, paths
 from flexarm.batch import Study
 from flexarm.errors import EstimatorError, InputFileError
 from flexarm.estimators import MAX_SEEDS, parse_seeds
@@ -92,6 +92,19 @@ def test_dev_zero_as_a_path_file_is_refused_at_once(tmp_path):
     for make in (lambda: paths.csv_path(zero), lambda: Study("sim1", (str(zero),), runs=1)):
         with pytest.raises(InputFileError, match=f"zero.csv: more than {paths.MAX_PATH_FILE_CHARS} characters"):
             make()
+    assert time.monotonic() - t0 < 5
+
+
+@pytest.mark.parametrize("option", ["--params", "--config"])
+def test_dev_zero_as_a_toml_input_file_is_refused_at_once(tmp_path, capsys, option):
+    """The sibling of the path file's: a parameter or scenario file of /dev/zero was read whole."""
+    zero = tmp_path / "zero.toml"
+    zero.symlink_to("/dev/zero")
+    t0 = time.monotonic()
+    argv = ["run", option, str(zero), "--out", str(tmp_path / "r.nc")]
+    assert cli.main(argv + (["--scenario", "sim1", "--path", "A"] if option == "--params" else [])) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and f"more than {parameters.MAX_INPUT_FILE_CHARS} characters" in err
     assert time.monotonic() - t0 < 5
 
 

@@ -273,23 +273,34 @@ class ControllerParameters(_ParameterSet):
 _SETS: tuple[type[_ParameterSet], ...] = (RobotParameters, ControllerParameters)
 
 
+#: Most characters of a TOML input file (parameter or scenario file): flexarm's own are a few
+#: kB, and a scenario file with its path's points inline stays far below; a larger file (or a
+#: device such as /dev/zero) is refused before it fills the memory.
+MAX_INPUT_FILE_CHARS = 10_000_000
+
+
 def read_text_file(path: str | Path, what: str) -> str:
-    """The text of a user's input file (UTF-8, a byte-order mark allowed).
+    """The text of a user's input file (UTF-8, a byte-order mark allowed), at most
+    :data:`MAX_INPUT_FILE_CHARS` characters.
 
     Raises
     ------
     InputFileError
-        Naming the file and ``what`` it is (``"parameter file"``): missing or unreadable.
+        Naming the file and ``what`` it is (``"parameter file"``): missing, unreadable or too large.
     """
     path = Path(path)
     try:
-        return path.read_text("utf-8-sig")
+        with path.open(encoding="utf-8-sig") as fh:
+            text = fh.read(MAX_INPUT_FILE_CHARS + 1)  # no more: a huge file or /dev/zero would fill the memory
     except FileNotFoundError:
         raise InputFileError(f"{path}: {what} not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputFileError(f"{path}: cannot read {what}: {exc}") from None
     except ValueError:  # a null character, which no file system takes in a name
         raise InputFileError(f"{str(path)!r}: {what} name cannot contain a null character") from None
+    if len(text) > MAX_INPUT_FILE_CHARS:
+        raise InputFileError(f"{path}: {what} has more than {MAX_INPUT_FILE_CHARS} characters, the most an input file has")
+    return text
 
 
 #: Deepest nesting of tables and arrays accepted in a TOML input file, the document counted.
