@@ -595,6 +595,20 @@ def run_steps(out: str, repeat: int) -> tuple[dict[str, float], str]:
     return {name: statistics.median(v) for name, v in steps.items()}, heavy
 
 
+#: Runs the command of its arguments and prints its wall time [s] and peak memory [kB]: a small
+#: process between the benchmark and the command, since a child's peak memory counts the pages
+#: of the process it was forked from (this benchmark's, hundreds of MB) until it execs.
+_MEASURED = """
+import resource, subprocess, sys, time
+t0 = time.perf_counter()
+done = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+wall = time.perf_counter() - t0
+if done.returncode != 0:
+    sys.exit(f"exit {done.returncode}: {done.stderr[-500:]}")
+print(wall, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+"""
+
+
 def cold_command(cmd: list[str]) -> tuple[float, float]:
     """Wall time [s] and peak memory [MB] of ``cmd`` as its first run after an install: in a fresh
     process, with flexarm's own modules compiled from source (a copy of the package without its
@@ -605,15 +619,9 @@ def cold_command(cmd: list[str]) -> tuple[float, float]:
         shutil.copytree(Path(flexarm.__file__).parent, Path(site) / "flexarm",
                         ignore=shutil.ignore_patterns("__pycache__"))
         env = dict(first_run_env(), PYTHONPATH=site)
-        t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}: {proc.stderr.read().decode()[-500:]}")
-        proc.stderr.close()
-    return wall, usage.ru_maxrss / 1024.0  # ru_maxrss in kB on Linux
+        out = subprocess.run([sys.executable, "-c", _MEASURED, *cmd], env=env, cwd=cwd, check=True,
+                             capture_output=True, text=True).stdout.split()
+    return float(out[0]), float(out[1]) / 1024.0  # ru_maxrss in kB on Linux
 
 
 def section_command_line(repeat: int, readme: list[str]) -> list[str]:
