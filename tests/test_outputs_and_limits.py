@@ -118,3 +118,17 @@ def test_too_many_seeds_are_refused_in_one_line(capsys):
     with pytest.raises(EstimatorError, match=f"more than {MAX_SEEDS}"):
         parse_seeds(f"0-{MAX_SEEDS - 1},{MAX_SEEDS}")
     assert parse_seeds(f"0-{MAX_SEEDS - 1}") == list(range(MAX_SEEDS))
+
+
+def test_a_study_and_a_scheduler_echo_refused_values_abbreviated():
+    """The siblings of issue 25.7's million masses in the study and the schedulers: a megabyte
+    scenario name or scheduler address is refused on a short line."""
+    from flexarm.errors import FlexarmError
+    from flexarm.schedulers import Runner
+
+    huge = "x" * 1_000_000
+    for make in (lambda: Study(huge, ("A",), runs=1), lambda: Study("sim1", ("A",), runs=1, ts=[1.0] * 1_000_000),
+                 lambda: Runner(huge, None, 60.0)):
+        with pytest.raises(FlexarmError) as info:
+            make()
+        assert len(str(info.value)) < 400 and "..." in str(info.value), str(info.value)[:100]

@@ -54,7 +54,7 @@ import numpy as np
 
 from . import __version__
 from .effects import MODEL_ERROR_FIELDS, ModelError
-from .errors import FlexarmError, FlexarmWarning, InputFileError, StudyError
+from .errors import FlexarmError, FlexarmWarning, InputFileError, StudyError, shown
 from .io import atomic_path, check_directory, remove_stale_parts
 from .parameters import read_text_file
 from .scenarios import MAX_SEED
@@ -154,19 +154,19 @@ class Study:
         if isinstance(self.config, os.PathLike):
             object.__setattr__(self, "config", read_text_file(self.config, "scenario file"))
         if self.config is not None and not isinstance(self.config, str):
-            raise StudyError(f"config = {self.config!r}: must be the text of a scenario file, or the file")
+            raise StudyError(f"config = {shown(self.config)}: must be the text of a scenario file, or the file")
         if not isinstance(self.scenario, str) and not (self.scenario is None and self.config is not None):
-            raise StudyError(f"scenario = {self.scenario!r}: must be a scenario name such as 'sim1'")
+            raise StudyError(f"scenario = {shown(self.scenario)}: must be a scenario name such as 'sim1'")
         paths = (self.paths,) if isinstance(self.paths, str) else self.paths
         try:
             paths = tuple(paths)
         except TypeError:
-            raise StudyError(f"paths = {self.paths!r}: must be a path name or a sequence of them") from None
+            raise StudyError(f"paths = {shown(self.paths)}: must be a path name or a sequence of them") from None
         if not paths:
             raise StudyError("paths: at least one path is needed")
         for p in paths:
             if not isinstance(p, str):
-                raise StudyError(f"paths: {p!r} is not a path name (A-D) or a CSV file name")
+                raise StudyError(f"paths: {shown(p)} is not a path name (A-D) or a CSV file name")
         paths = tuple(p.upper() if p.upper() in PREDEFINED else p for p in paths)
         object.__setattr__(self, "paths", paths)
         _check_int("runs", self.runs, 1, MAX_RUNS // len(paths))
@@ -174,16 +174,16 @@ class Study:
         object.__setattr__(self, "runs", int(self.runs))  # a NumPy integer would not go into JSON
         object.__setattr__(self, "seed", int(self.seed))
         if not isinstance(self.keep_signals, bool):
-            raise StudyError(f"keep_signals = {self.keep_signals!r}: must be True or False")
+            raise StudyError(f"keep_signals = {shown(self.keep_signals)}: must be True or False")
         if self.ts is not None:
             if isinstance(self.ts, bool) or not isinstance(self.ts, numbers.Real):
-                raise StudyError(f"ts = {self.ts!r}: must be a number of seconds or None")
+                raise StudyError(f"ts = {shown(self.ts)}: must be a number of seconds or None")
             object.__setattr__(self, "ts", float(self.ts))
         for name in ("params", "model_error"):  # as study.json will hold them (lists, not tuples)
             try:
                 object.__setattr__(self, name, json.loads(json.dumps(getattr(self, name), allow_nan=False)))
             except (TypeError, ValueError) as exc:
-                raise StudyError(f"{name} = {getattr(self, name)!r}: must be plain numbers, lists and "
+                raise StudyError(f"{name} = {shown(getattr(self, name))}: must be plain numbers, lists and "
                                  f"tables ({exc})") from None
         overrides = self._overrides()
         if self.config is None:
@@ -191,8 +191,8 @@ class Study:
         else:
             bases = tuple(scenario_from_toml(self.config, path=get_path(p), **overrides) for p in paths)
             if self.scenario is not None and self.scenario != bases[0].name:
-                raise StudyError(f"scenario = {self.scenario!r}, but the scenario file is of "
-                                 f"{bases[0].name!r}: give one of them")
+                raise StudyError(f"scenario = {shown(self.scenario)}, but the scenario file is of "
+                                 f"{shown(bases[0].name)}: give one of them")
             object.__setattr__(self, "scenario", bases[0].name)
         object.__setattr__(self, "bases", bases)
         # after the paths are read (get_path refuses a file too large to hash)
@@ -201,7 +201,7 @@ class Study:
         for p, d in zip(paths, digests):
             ident = d or p
             if ident in seen:
-                raise StudyError(f"paths: {p!r} is the same path as {seen[ident]!r}; give each path once")
+                raise StudyError(f"paths: {shown(p)} is the same path as {shown(seen[ident])}; give each path once")
             seen[ident] = p
         object.__setattr__(self, "path_sha256", digests)
         for sc in self.bases:  # everything that does not depend on a run's draw
@@ -224,7 +224,7 @@ class Study:
         out: dict[str, Any] = {}
         if self.params is not None:
             if not isinstance(self.params, dict):
-                raise StudyError(f"params = {self.params!r}: must be a dict of tables, as read from TOML")
+                raise StudyError(f"params = {shown(self.params)}: must be a dict of tables, as read from TOML")
             sets = {cls.TOML_TABLE: cls for cls in (RobotParameters, ControllerParameters)}
             unknown = sorted(set(self.params) - set(sets))
             if unknown:
@@ -233,13 +233,13 @@ class Study:
             for table, cls in sets.items():
                 values = self.params.get(table, {})
                 if not isinstance(values, dict):
-                    raise StudyError(f"params[{table!r}] = {values!r}: must be a table (dict) of values")
+                    raise StudyError(f"params[{shown(table)}] = {shown(values)}: must be a table (dict) of values")
                 out[table] = cls.nominal().replace(**_tuples(values))
         if self.ts is not None:
             out["ts"] = self.ts
         if self.model_error is not None:
             if not isinstance(self.model_error, dict):
-                raise StudyError(f"model_error = {self.model_error!r}: must be a dict NAME -> range")
+                raise StudyError(f"model_error = {shown(self.model_error)}: must be a dict NAME -> range")
             try:
                 out["model_error"] = ModelError(**self.model_error)
             except TypeError:
@@ -255,17 +255,17 @@ class Study:
         if isinstance(path, str):
             name = path.upper() if path.upper() in self.paths else path
             if name not in self.paths:
-                raise StudyError(f"path {path!r} is not in this study ({', '.join(self.paths)})")
+                raise StudyError(f"path {shown(path)} is not in this study ({', '.join(self.paths)})")
             return self.paths.index(name)
         if isinstance(path, bool) or not isinstance(path, int) or not 0 <= path < len(self.paths):
-            raise StudyError(f"path index {path!r}: must be 0 ... {len(self.paths) - 1}")
+            raise StudyError(f"path index {shown(path)}: must be 0 ... {len(self.paths) - 1}")
         return path
 
     def seeds(self, run: int, path: int | str = 0) -> tuple[int, np.random.SeedSequence]:
         """The scenario seed of a run and the seed sequence of its model-error draw."""
         k = self.path_index(path)
         if isinstance(run, bool) or not isinstance(run, int) or run < 0:
-            raise StudyError(f"run {run!r}: must be an integer >= 0")
+            raise StudyError(f"run {shown(run)}: must be an integer >= 0")
         key = _path_key(self.paths[k], self.path_sha256[k])
         ss = np.random.SeedSequence(self.seed, spawn_key=(key, run))
         return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1)), ss.spawn(1)[0]
@@ -308,7 +308,7 @@ class Study:
 
 def _check_int(name: str, value: Any, low: int, high: int) -> None:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
-        raise StudyError(f"{name} = {value!r}: must be an integer in [{low}, {high}]")
+        raise StudyError(f"{name} = {shown(value)}: must be an integer in [{low}, {high}]")
 
 
 def _check_ranges(ranges: ModelError) -> None:
@@ -316,7 +316,7 @@ def _check_ranges(ranges: ModelError) -> None:
     for name in MODEL_ERROR_FIELDS:
         for v in np.atleast_1d(getattr(ranges, name)):
             if not 0.0 <= v < 1.0:
-                raise StudyError(f"model_error {name} = {getattr(ranges, name)!r}: a range of relative "
+                raise StudyError(f"model_error {name} = {shown(getattr(ranges, name))}: a range of relative "
                                  "errors must be in [0, 1) (drawn within +/- it)")
 
 
@@ -445,7 +445,7 @@ class _Directory:
             )
         if not isinstance(old.get("runs"), int) or old["runs"] > new["runs"]:
             raise StudyError(
-                f"{self.root} holds {old.get('runs')!r} runs per path; --runs can grow a study "
+                f"{self.root} holds {shown(old.get('runs'))} runs per path; --runs can grow a study "
                 "but not shrink it: give at least as many"
             )
         return existing
@@ -581,7 +581,7 @@ def read_summary(path: str | os.PathLike) -> list[dict[str, str]]:
         No readable summary.csv there.
     """
     if not isinstance(path, (str, os.PathLike)):
-        raise InputFileError(f"{path!r}: not the path of a study summary or directory")
+        raise InputFileError(f"{shown(path)}: not the path of a study summary or directory")
     path = Path(path)
     if path.is_dir():
         if (path / "study.json").is_file() and not (path / "summary.csv").exists():
@@ -663,9 +663,9 @@ def batch(
         run kept killing workers (finished runs stay recorded).
     """
     if not isinstance(study, Study):
-        raise StudyError(f"study = {study!r}: must be a flexarm.batch.Study")
+        raise StudyError(f"study = {shown(study)}: must be a flexarm.batch.Study")
     if not isinstance(out, (str, os.PathLike)):
-        raise StudyError(f"out = {out!r}: must be the path of the study directory")
+        raise StudyError(f"out = {shown(out)}: must be the path of the study directory")
     runner = Runner(scheduler, workers, worker_timeout)
     directory = _Directory(Path(out), study, command or shlex.join(sys.argv))
     show = sys.stderr.isatty() if progress is None else progress

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from .errors import FlexarmError, FlexarmWarning, InputFileError
+from .errors import FlexarmError, FlexarmWarning, InputFileError, shown
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -45,7 +45,7 @@ METADATA = ("scenario", "scenario_version", "path", "seed", "ts", "controller", 
 def _file_name(target: str | os.PathLike) -> Path:
     """``target`` as a Path; a name with a null character (no file system takes one) is refused."""
     if "\0" in os.fspath(target):
-        raise InputFileError(f"{os.fspath(target)!r}: a file name cannot contain a null character")
+        raise InputFileError(f"{shown(os.fspath(target))}: a file name cannot contain a null character")
     return Path(target)
 
 
@@ -180,12 +180,12 @@ def format_for(path: str | os.PathLike, fmt: str | None = None) -> Format:
     """The output format: ``fmt`` if given, else from the file's extension."""
     if fmt is not None:
         if fmt not in FORMATS.values():
-            raise InputFileError(f"format {fmt!r}: accepted: {', '.join(FORMATS.values())}")
+            raise InputFileError(f"format {shown(fmt)}: accepted: {', '.join(FORMATS.values())}")
         return fmt  # type: ignore[return-value]
     ext = Path(path).suffix.lower()
     if ext not in FORMATS:
         raise InputFileError(
-            f"{path}: unknown run-file extension {ext or '(none)'!r}; accepted: "
+            f"{path}: unknown run-file extension {shown(ext or '(none)')}; accepted: "
             f"{', '.join(FORMATS)} (or give --format)"
         )
     return FORMATS[ext]
@@ -439,7 +439,7 @@ def _check_csv(path: Path, meta: Path, layout: dict, content: bytes) -> None:
     rows = max(len(content.splitlines()) - 1, 0)  # the lines after the header
     if rows != layout.get("rows"):
         raise InputFileError(f"{path}: has {rows} data rows where its metadata file {meta.name} records "
-                             f"{layout.get('rows')!r} (a CSV cut short or changed, or the metadata of another run)")
+                             f"{shown(layout.get('rows'))} (a CSV cut short or changed, or the metadata of another run)")
     if hashlib.sha256(content).hexdigest() != layout["sha256"]:
         raise InputFileError(f"{path}: its bytes do not match the SHA-256 that its metadata file {meta.name} "
                              "records (a CSV changed after writing, or the metadata of another run)")

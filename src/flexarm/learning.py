@@ -363,10 +363,10 @@ def ilc(
     """
     if (isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer))
             or not 0 <= iterations <= MAX_ITERATIONS):
-        raise ParameterError(f"iterations = {iterations!r}: must be an integer in 0..{MAX_ITERATIONS} "
+        raise ParameterError(f"iterations = {shown(iterations)}: must be an integer in 0..{MAX_ITERATIONS} "
                              "(the learning converges in about 1 / gain runs)")
     if not isinstance(law, LearningLaw):
-        raise ParameterError(f"law = {law!r}: must be a flexarm.learning.LearningLaw")
+        raise ParameterError(f"law = {shown(law)}: must be a flexarm.learning.LearningLaw")
     name, f = (TRUTH, None) if estimator == TRUTH else estimators.resolve(estimator)
     prep = simulation.prepare(sc)
     law.q_filter(np.zeros((prep.sample.t.size, 2)), sc.ts)  # refuse a bad cutoff before any run

@@ -92,7 +92,7 @@ def figure_format(out: str | os.PathLike) -> str:
     ext = Path(out).suffix.lower()
     if ext not in FIGURE_FORMATS:
         raise InputFileError(
-            f"{out}: unknown figure extension {ext or '(none)'!r}; accepted: "
+            f"{out}: unknown figure extension {shown(ext or '(none)')}; accepted: "
             f"{', '.join(sorted(FIGURE_FORMATS))}"
         )
     return FIGURE_FORMATS[ext]
@@ -109,7 +109,7 @@ def animation_format(out: str | os.PathLike) -> str:
     ext = Path(out).suffix.lower()
     if ext != ".gif":
         raise InputFileError(
-            f"{out}: an animation is written as GIF; the extension must be .gif, got {ext or '(none)'!r}"
+            f"{out}: an animation is written as GIF; the extension must be .gif, got {shown(ext or '(none)')}"
         )
     return "gif"
 

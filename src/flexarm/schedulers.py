@@ -48,7 +48,7 @@ from typing import Any
 
 import cloudpickle
 
-from .errors import ClusterError, FlexarmError, StudyError
+from .errors import ClusterError, FlexarmError, StudyError, shown
 
 __all__ = ["map_runs", "RUNS_PER_TASK", "WORKER_TIMEOUT", "IMPORT_HINT"]
 
@@ -127,18 +127,18 @@ class Runner:
     def __init__(self, scheduler: str, workers: int | None, worker_timeout: float,
                  error: type[FlexarmError] = StudyError) -> None:
         if not isinstance(scheduler, str) or not scheduler:
-            raise StudyError(f"scheduler = {scheduler!r}: must be 'serial', 'local' or an address")
+            raise StudyError(f"scheduler = {shown(scheduler)}: must be 'serial', 'local' or an address")
         if scheduler not in ("serial", "local") and ":" not in scheduler:
-            raise StudyError(f"scheduler {scheduler!r}: accepted: serial, local or the address of a Dask "
+            raise StudyError(f"scheduler {shown(scheduler)}: accepted: serial, local or the address of a Dask "
                              "scheduler such as tcp://host:8786")
         if workers is not None:
             most = _MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
             if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= most:
-                raise StudyError(f"workers = {workers!r}: must be an integer in [1, {most}] "
+                raise StudyError(f"workers = {shown(workers)}: must be an integer in [1, {most}] "
                                  f"({_MAX_WORKERS_PER_CORE} per core)")
         if isinstance(worker_timeout, bool) or not isinstance(worker_timeout, numbers.Real) \
                 or not 0 < worker_timeout < math.inf:
-            raise StudyError(f"worker_timeout = {worker_timeout!r}: must be a finite number of seconds > 0")
+            raise StudyError(f"worker_timeout = {shown(worker_timeout)}: must be a finite number of seconds > 0")
         self.scheduler, self.workers, self.worker_timeout, self.error = scheduler, workers, worker_timeout, error
         self.client: Any = None
 
@@ -149,10 +149,10 @@ class Runner:
             try:
                 self.client = Client(self.scheduler, timeout="10s")
             except (OSError, TimeoutError, ValueError) as exc:
-                raise StudyError(f"cannot reach the Dask scheduler at {self.scheduler!r}: {exc}") from None
+                raise StudyError(f"cannot reach the Dask scheduler at {shown(self.scheduler)}: {exc}") from None
             except TypeError as exc:  # Dask cannot make a connection of the address's protocol
                 protocol = self.scheduler.partition("://")[0]
-                raise StudyError(f"cannot connect to the Dask scheduler at {self.scheduler!r}: "
+                raise StudyError(f"cannot connect to the Dask scheduler at {shown(self.scheduler)}: "
                                  f"{_PROTOCOL_HINTS.get(protocol, exc)}") from None
         return self
 
@@ -164,11 +164,11 @@ class Runner:
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[Any]:
         if not callable(fn):
-            raise StudyError(f"fn = {fn!r}: must be a function of one item")
+            raise StudyError(f"fn = {shown(fn)}: must be a function of one item")
         try:
             items = list(items)
         except TypeError:
-            raise StudyError(f"items = {items!r}: must be a sequence") from None
+            raise StudyError(f"items = {shown(items)}: must be a sequence") from None
         processes = self.workers or os.cpu_count() or 1
         if not items or self.scheduler == "serial" or (self.scheduler == "local" and processes == 1):
             for item in items:
@@ -181,7 +181,7 @@ class Runner:
         try:
             payload = cloudpickle.dumps(fn)
         except Exception as exc:
-            raise self.error(f"cannot send {fn!r} to worker processes ({type(exc).__name__}: {exc}); "
+            raise self.error(f"cannot send {shown(fn)} to worker processes ({type(exc).__name__}: {exc}); "
                              "give a module-level function") from None
         if self.scheduler == "local":
             yield from _LocalPool(processes - 1, self.error).map(fn, payload, rest)
@@ -227,12 +227,12 @@ class Runner:
                 alone_since = time.monotonic()
             elif time.monotonic() - alone_since > self.worker_timeout:
                 raise ClusterError(
-                    f"the Dask cluster {self.scheduler!r} has had no worker for {self.worker_timeout:g} s; "
+                    f"the Dask cluster {shown(self.scheduler)} has had no worker for {self.worker_timeout:g} s; "
                     "the finished runs are recorded: start workers and run the same command again"
                 )
 
     def _lost(self) -> ClusterError:
-        return ClusterError(f"lost the connection to the Dask scheduler {self.scheduler!r}; "
+        return ClusterError(f"lost the connection to the Dask scheduler {shown(self.scheduler)}; "
                             "the finished runs are recorded: run the same command again")
 
     def _result(self, fut: Any) -> list[Any]:
