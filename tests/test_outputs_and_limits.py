@@ -77,8 +77,8 @@ def test_a_path_file_larger_than_the_limit_is_refused(tmp_path, monkeypatch):
     """Issue 25.9: a path file's size is bounded before it is read whole."""
     path = tmp_path / "long.csv"
     path.write_text("t,x,z\n" + "".join(f"{i},1.5,0.6\n" for i in range(100)))
-    monkeypatch.setattr(paths, "MAX_PATH_FILE_CHARS", path.stat().st_size - 1)
-    with pytest.raises(InputFileError, match=rf"long\.csv: more than {path.stat().st_size - 1} characters"):
+    monkeypatch.setattr(parameters, "MAX_INPUT_FILE_CHARS", path.stat().st_size - 1)
+    with pytest.raises(InputFileError, match=rf"long\.csv: path file has more than {path.stat().st_size - 1} characters"):
         paths.csv_path(path)
 
 
@@ -90,7 +90,7 @@ def test_dev_zero_as_a_path_file_is_refused_at_once(tmp_path):
     zero.symlink_to("/dev/zero")
     t0 = time.monotonic()
     for make in (lambda: paths.csv_path(zero), lambda: Study("sim1", (str(zero),), runs=1)):
-        with pytest.raises(InputFileError, match=f"zero.csv: more than {paths.MAX_PATH_FILE_CHARS} characters"):
+        with pytest.raises(InputFileError, match=f"zero.csv: path file has more than {parameters.MAX_INPUT_FILE_CHARS} characters"):
             make()
     assert time.monotonic() - t0 < 5
 

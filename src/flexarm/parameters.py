@@ -273,15 +273,16 @@ class ControllerParameters(_ParameterSet):
 _SETS: tuple[type[_ParameterSet], ...] = (RobotParameters, ControllerParameters)
 
 
-#: Most characters of a TOML input file (parameter or scenario file): flexarm's own are a few
-#: kB, and a scenario file with its path's points inline stays far below; a larger file (or a
-#: device such as /dev/zero) is refused before it fills the memory.
+#: Most characters of a user's input file (parameter, scenario or path file): flexarm's own are a
+#: few kB, a scenario file with its path's points inline stays far below, and 10 MB of a CSV
+#: path are some 300 000 waypoints, more than a spline fit takes in reasonable time; a larger
+#: file (or a device such as /dev/zero) is refused before it fills the memory.
 MAX_INPUT_FILE_CHARS = 10_000_000
 
 
-def read_text_file(path: str | Path, what: str) -> str:
+def read_text_file(path: str | Path, what: str, *, newline: str | None = None) -> str:
     """The text of a user's input file (UTF-8, a byte-order mark allowed), at most
-    :data:`MAX_INPUT_FILE_CHARS` characters.
+    :data:`MAX_INPUT_FILE_CHARS` characters; ``newline`` as :func:`open`'s (``""`` for CSV).
 
     Raises
     ------
@@ -290,7 +291,7 @@ def read_text_file(path: str | Path, what: str) -> str:
     """
     path = Path(path)
     try:
-        with path.open(encoding="utf-8-sig") as fh:
+        with path.open(encoding="utf-8-sig", newline=newline) as fh:
             text = fh.read(MAX_INPUT_FILE_CHARS + 1)  # no more: a huge file or /dev/zero would fill the memory
     except FileNotFoundError:
         raise InputFileError(f"{path}: {what} not found") from None

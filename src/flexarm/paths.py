@@ -30,7 +30,7 @@ from numpy.polynomial import Polynomial
 from . import _kernel, kinematics
 from ._jet import Jet
 from .errors import InputFileError, PathError, shown
-from .parameters import TS_RANGE, RobotParameters, real_number
+from .parameters import TS_RANGE, RobotParameters, read_text_file, real_number
 
 __all__ = [
     "Path",
@@ -64,10 +64,6 @@ HOLD_BEFORE, HOLD_AFTER = 0.2, 0.5
 #: Most samples a path may have: at 1 ms, 2000 s of motion, whose signals and intermediate
 #: arrays take about 1.3 GB; a longer path is almost surely a unit mistake in a file.
 MAX_SAMPLES = 2_000_000
-#: Most characters of a CSV path file (10 MB of ASCII, some 300 000 waypoints, more than a
-#: spline fit takes in reasonable time): a larger file (or a device such as /dev/zero) is
-#: refused before it fills the memory.
-MAX_PATH_FILE_CHARS = 10_000_000
 
 #: Shortest segment of a path [s]: the shortest sample period accepted (parameters.TS_RANGE). A
 #: shorter segment has no sample inside it, and the powers of its duration in the time law
@@ -624,7 +620,7 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
     point from 0 until the first time.
 
     The file may start with a UTF-8 byte-order mark (as spreadsheet programs write it), and has
-    at most :data:`MAX_PATH_FILE_CHARS` characters. When the path is sampled, the fitted curve
+    at most :data:`flexarm.parameters.MAX_INPUT_FILE_CHARS` characters. When the path is sampled, the fitted curve
     is checked against the waypoints (:func:`check_waypoint_fit`).
 
     Raises
@@ -637,16 +633,7 @@ def csv_path(file: str | FilePath, *, elbow: Literal["up", "down"] = "up") -> Pa
     file = FilePath(file)
     what = f"path file {file}"
     _elbow(elbow, what)
-    try:
-        with file.open(newline="", encoding="utf-8-sig") as fh:
-            text = fh.read(MAX_PATH_FILE_CHARS + 1)  # no more: a huge file or /dev/zero would fill the memory
-        if len(text) > MAX_PATH_FILE_CHARS:
-            raise InputFileError(f"{what}: more than {MAX_PATH_FILE_CHARS} characters, the most a path file has")
-        rows = list(csv.reader(io.StringIO(text, newline="")))
-    except FileNotFoundError:
-        raise InputFileError(f"{what}: not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{what}: cannot read: {exc}") from None
+    rows = list(csv.reader(io.StringIO(read_text_file(file, "path file", newline=""), newline="")))
     rows = [(i + 1, r) for i, r in enumerate(rows) if r and any(c.strip() for c in r)]
     if not rows or [c.strip().lower() for c in rows[0][1]] != ["t", "x", "z"]:
         got = ",".join(rows[0][1]) if rows else "an empty file"
